@@ -1,16 +1,30 @@
 # swerve: the two commands a newcomer runs are `make run` and `make test`.
+# Both install from the committed locks in requirements/ (hash-checked, no
+# dependency resolution at install time); `make lock` refreshes them on purpose
+# and `make test-latest` runs the suite against the newest releases instead.
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-STAMP  := $(VENV)/.installed-stamp
 ARGS   ?=
+# The runtime and development environments share one venv: dev.lock is a
+# superset of runtime.lock at the same versions (make lock constrains it so).
+RUN_STAMP := $(VENV)/.run-stamp
+DEV_STAMP := $(VENV)/.dev-stamp
+PIP := $(BIN)/python -m pip --disable-pip-version-check
+LOCK_INSTALL := $(PIP) install --quiet --require-hashes --no-deps
+UV_COMPILE := $(BIN)/uv pip compile --quiet --generate-hashes --universal \
+	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
+STRESS_ARGS ?= tests/integration
 
-.PHONY: run test lint typecheck imports unit bench bench-emulator paper compare cell soak faults fuzz clean help
+.PHONY: run test test-stress test-latest lock lint typecheck imports unit bench bench-emulator paper compare cell soak faults fuzz clean help
 
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
 	@echo "                     controller on loopback, test case 2 in mode I (ARGS=... for more)"
 	@echo "make test            set up .venv and run lint, types, import contracts, tests"
+	@echo "make test-stress     the integration tests with a CPU hog on every core beside them"
+	@echo "make test-latest     the whole suite against the newest releases (in .venv-latest)"
+	@echo "make lock            refresh requirements/*.lock to the newest releases pyproject admits"
 	@echo "make bench           controller loop over 60 s and step cost vs obstacle count (JSON)"
 	@echo "make bench-emulator  emulator output period, overruns, input latency (JSON)"
 	@echo "make paper           reproduce the paper's Table 2 (ideal vs networked, 3 cases x 3 modes)"
@@ -25,56 +39,85 @@ help:
 	@echo "make fuzz            coverage-guided fuzzing (atheris), FUZZ_SECONDS=60 per target"
 	@echo "make clean           remove .venv and caches"
 
-$(STAMP): pyproject.toml
-	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "swerve needs Python >= 3.11, found " + sys.version' 
+$(RUN_STAMP): requirements/runtime.lock pyproject.toml
+	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "swerve needs Python >= 3.11, found " + sys.version'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
-	touch $(STAMP)
+	$(LOCK_INSTALL) -r requirements/runtime.lock
+	$(PIP) install --quiet --no-deps --no-build-isolation -e .
+	$(PIP) check
+	touch $(RUN_STAMP)
 
-run: $(STAMP)
+$(DEV_STAMP): requirements/dev.lock $(RUN_STAMP)
+	$(LOCK_INSTALL) -r requirements/dev.lock
+	$(PIP) check
+	touch $(DEV_STAMP)
+
+run: $(RUN_STAMP)
 	$(BIN)/python -m deploy $(ARGS)
 
-lint: $(STAMP)
+lint: $(DEV_STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 
-typecheck: $(STAMP)
+typecheck: $(DEV_STAMP)
 	$(BIN)/mypy
 
-imports: $(STAMP)
+imports: $(DEV_STAMP)
 	$(BIN)/lint-imports
 
-unit: $(STAMP)
+unit: $(DEV_STAMP)
 	$(BIN)/python -m pytest --cov --cov-report=term --cov-fail-under=95 $(ARGS)
 
 test: lint typecheck imports unit
 
-bench: $(STAMP)
+# The timing-dependent tests with a CPU hog on every core beside them.
+test-stress: $(DEV_STAMP)
+	$(BIN)/python -m pytest --cpu-hog $(STRESS_ARGS) $(ARGS)
+
+# The whole suite against the newest releases pyproject.toml admits, in its own
+# venv: a breaking release shows up here before `make lock` takes it in.
+LATEST := .venv-latest
+test-latest:
+	rm -rf $(LATEST)
+	$(PYTHON) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --disable-pip-version-check --upgrade pip setuptools
+	$(LATEST)/bin/python -m pip install --quiet --disable-pip-version-check --upgrade --upgrade-strategy eager -e '.[dev]'
+	$(LATEST)/bin/python -m pip list --format=freeze --exclude-editable
+	touch $(LATEST)/.run-stamp $(LATEST)/.dev-stamp
+	$(MAKE) test VENV=$(LATEST)
+
+# Refresh every lock to the newest releases pyproject.toml admits. dev.lock is
+# resolved first; runtime.lock and fuzz.lock are constrained to its versions.
+lock: $(DEV_STAMP)
+	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in --extra dev -o requirements/dev.lock
+	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in -c requirements/dev.lock -o requirements/runtime.lock
+	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in --extra dev --extra fuzz -c requirements/dev.lock -o requirements/fuzz.lock
+
+bench: $(DEV_STAMP)
 	$(BIN)/python tests/bench/bench_controller.py $(ARGS)
 
-paper: $(STAMP)
+paper: $(RUN_STAMP)
 	$(BIN)/python -m deploy.paper $(ARGS)
 
-bench-emulator: $(STAMP)
+bench-emulator: $(DEV_STAMP)
 	$(BIN)/python tests/bench/bench_emulator.py $(ARGS)
 
-compare: $(STAMP)
+compare: $(RUN_STAMP)
 	$(BIN)/python -m deploy.compare $(ARGS)
 
-cell: $(STAMP)
+cell: $(RUN_STAMP)
 	$(BIN)/python -m deploy.cell $(ARGS)
 
-soak: $(STAMP)
+soak: $(RUN_STAMP)
 	$(BIN)/python -m deploy.soak $(ARGS)
 
-faults: $(STAMP)
+faults: $(RUN_STAMP)
 	$(BIN)/python -m deploy.faults $(ARGS)
 
 FUZZ_SECONDS ?= 60
-fuzz: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[fuzz]'
+fuzz: $(DEV_STAMP)
+	$(LOCK_INSTALL) -r requirements/fuzz.lock
 	$(BIN)/python tests/fuzz/run.py --seconds $(FUZZ_SECONDS) $(ARGS)
 
 clean:
-	rm -rf $(VENV) .mypy_cache .ruff_cache .pytest_cache .hypothesis .coverage
+	rm -rf $(VENV) $(LATEST) .mypy_cache .ruff_cache .pytest_cache .hypothesis .coverage

@@ -671,7 +671,8 @@ class Arm:
             Braking distances [rad], shape (dof,).
         """
         n = np.floor(speed / self._dv_max)
-        return self._dt * (n * speed - self._dv_max * n * (n + 1.0) * 0.5)
+        distance: Vector = self._dt * (n * speed - self._dv_max * n * (n + 1.0) * 0.5)
+        return distance
 
     def _unsafe_joint(self, qd_new: Vector) -> tuple[int, str] | None:
         """First joint that could not stop inside its range after this step."""
@@ -698,4 +699,5 @@ class Arm:
     def _braking_velocity(self) -> Vector:
         """Every joint one step closer to rest at its acceleration limit."""
         speed = np.maximum(np.abs(self._qd) - self._dv_max, 0.0)
-        return np.copysign(speed, self._qd)
+        braking: Vector = np.copysign(speed, self._qd)
+        return braking

@@ -60,7 +60,8 @@ def finite_difference(
     f: Callable[[float], tuple[Vec3, Vec3]], t: float, h: float = FD_STEP_S
 ) -> np.ndarray:
     difference: np.ndarray = np.array(f(t + h)[0]) - np.array(f(t - h)[0])
-    return difference / (2 * h)
+    derivative: np.ndarray = difference / (2 * h)
+    return derivative
 
 
 def point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
