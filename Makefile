@@ -14,14 +14,16 @@ PIP := $(BIN)/python -m pip --disable-pip-version-check
 LOCK_INSTALL := $(PIP) install --quiet --require-hashes --no-deps
 UV_COMPILE := $(BIN)/uv pip compile --quiet --generate-hashes --universal \
 	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
-STRESS_ARGS ?= tests/integration
+STRESS_ARGS ?= tests/integration tests/interop
 
-.PHONY: run test test-stress test-latest lock lint typecheck imports unit bench bench-emulator paper compare cell soak faults fuzz clean help
+.PHONY: run test unit integration test-stress test-latest lock lint typecheck imports unit bench bench-emulator paper compare cell soak faults fuzz clean help
 
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
 	@echo "                     controller on loopback, test case 2 in mode I (ARGS=... for more)"
 	@echo "make test            set up .venv and run lint, types, import contracts, tests"
+	@echo "make unit            the unit tests (on every core) with protocol's coverage gate"
+	@echo "make integration     the integration and interop tests (real processes on loopback)"
 	@echo "make test-stress     the integration tests with a CPU hog on every core beside them"
 	@echo "make test-latest     the whole suite against the newest releases (in .venv-latest)"
 	@echo "make lock            refresh requirements/*.lock to the newest releases pyproject admits"
@@ -65,10 +67,19 @@ typecheck: $(DEV_STAMP)
 imports: $(DEV_STAMP)
 	$(BIN)/lint-imports
 
+# Unit tests are CPU-bound and independent: one xdist worker per core. They
+# alone carry protocol's branch-coverage gate (h11's rule: the codec is proven
+# by its own tests, not by processes that happen to exercise it).
+JOBS ?= auto
 unit: $(DEV_STAMP)
-	$(BIN)/python -m pytest --cov --cov-report=term --cov-fail-under=95 $(ARGS)
+	$(BIN)/python -m pytest -n $(JOBS) --cov --cov-report=term --cov-fail-under=95 tests/unit $(ARGS)
 
-test: lint typecheck imports unit
+# Integration and interop tests start real processes on loopback and measure
+# rates and latencies: one at a time, so they do not load each other.
+integration: $(DEV_STAMP)
+	$(BIN)/python -m pytest tests/integration tests/interop $(ARGS)
+
+test: lint typecheck imports unit integration
 
 # The timing-dependent tests with a CPU hog on every core beside them.
 test-stress: $(DEV_STAMP)

@@ -19,8 +19,12 @@ from collections.abc import Iterator
 import pytest
 from hypothesis import settings
 
-settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
-settings.register_profile("explore", print_blob=True)
+# No per-example deadline: it is a wall-clock check, and these tests must hold
+# on a loaded 2-core machine (make test-stress, xdist workers side by side).
+settings.register_profile(
+    "ci", derandomize=True, database=None, print_blob=True, deadline=None
+)
+settings.register_profile("explore", print_blob=True, deadline=None)
 settings.load_profile(
     os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "explore")
 )

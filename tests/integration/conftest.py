@@ -5,6 +5,7 @@ from collections.abc import Iterator
 import pytest
 
 from tests.support.processes import EmulatorProcess
+from tests.support.realtime import realtime_test_thread
 
 
 @pytest.fixture
@@ -13,3 +14,10 @@ def emulator() -> Iterator[EmulatorProcess]:
     with EmulatorProcess() as emu:
         yield emu
         assert emu.stop() == 0, emu.log_text()
+
+
+@pytest.fixture(autouse=True)
+def _realtime_harness() -> Iterator[None]:
+    """Every test here runs as a real-time client would (tests/support/realtime.py)."""
+    with realtime_test_thread():
+        yield

@@ -38,6 +38,13 @@ def _steps(samples: list[dict[str, object]]) -> list[float]:
 
 
 def test_sigterm_exits_zero_with_summary(emulator: EmulatorProcess) -> None:
+    # One streamed state proves the emulator has ticked before it is stopped
+    # (right after "ready" it may not have, on a loaded machine).
+    with _client(emulator) as c:
+        c.handshake()
+        c.setup_outputs(["timestamp"], 500.0)
+        assert c.start()
+        assert c.receive_for(0.05)
     assert emulator.stop() == 0
     summary = emulator.summary()
     assert summary["ticks"] > 0

@@ -16,6 +16,7 @@ import pytest
 
 from tests.interop.ur_clients import Clients
 from tests.support.processes import EmulatorProcess, next_loopback_host
+from tests.support.realtime import realtime_test_thread
 
 START_ATTEMPTS = 5
 """Hosts tried when a 127.0.0.x address is taken (another pytest run uses it)."""
@@ -66,3 +67,10 @@ def clients(emulator: EmulatorProcess) -> Iterator[Clients]:
     registry = Clients(emulator.host)
     yield registry
     registry.close_all()
+
+
+@pytest.fixture(autouse=True)
+def _realtime_harness() -> Iterator[None]:
+    """Every test here runs as a real-time client would (tests/support/realtime.py)."""
+    with realtime_test_thread():
+        yield

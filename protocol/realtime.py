@@ -1,0 +1,134 @@
+"""Real-time scheduling for the 500 Hz processes: Linux ``SCHED_FIFO``, best effort.
+
+A real UR controller runs its 500 Hz cycle on a real-time kernel, and so should
+the PC side of the loop: under the default scheduler a busy neighbour (a build,
+a second simulation, a browser) delays every wake-up by up to the scheduler's
+time slice, and the loop misses its 2 ms deadline. With ``SCHED_FIFO`` a thread
+runs as soon as it is ready, ahead of every ordinary (``SCHED_OTHER``) thread.
+
+The emulator, the controller and the feed each ask for a priority at start
+(their ``rt_priority`` setting; 0 leaves the scheduler alone). Asking can fail:
+without root or ``CAP_SYS_NICE`` and with an ``rtprio`` limit of 0
+(``ulimit -r``) the kernel refuses, and the process runs on, under the default
+scheduler, saying so. Linux keeps 5 % of each second for ordinary threads
+(``/proc/sys/kernel/sched_rt_runtime_us``), so a runaway real-time thread cannot
+lock the machine.
+
+The priority is set on every thread the process has (``/proc/self/task``) and
+is inherited by the threads it starts later, zenoh's among them; the call
+belongs at the start of ``main``, before sessions and sockets are opened.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, replace
+
+__all__ = ["MAX_PRIORITY", "Scheduling", "current_scheduling", "request_realtime"]
+
+MAX_PRIORITY = 99
+"""Highest ``SCHED_FIFO`` priority Linux accepts (1 is the lowest)."""
+
+_POLICY_NAMES = {
+    getattr(os, "SCHED_OTHER", 0): "SCHED_OTHER",
+    getattr(os, "SCHED_FIFO", 1): "SCHED_FIFO",
+    getattr(os, "SCHED_RR", 2): "SCHED_RR",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Scheduling:
+    """How the calling thread is scheduled, and why it is not real-time if not.
+
+    Attributes:
+        policy: ``SCHED_FIFO``, ``SCHED_OTHER``, ... or ``unsupported``.
+        priority: The real-time priority, 1-99; 0 for ordinary policies.
+        requested: The priority asked for; 0 when none was.
+        reason: Why the request failed, with the fix; empty when it did not.
+    """
+
+    policy: str
+    priority: int
+    requested: int = 0
+    reason: str = ""
+
+    @property
+    def realtime(self) -> bool:
+        """True when the thread runs under a real-time policy."""
+        return self.policy in ("SCHED_FIFO", "SCHED_RR")
+
+    def describe(self) -> str:
+        """One line for the log: ``SCHED_FIFO 80`` or the refusal and its fix."""
+        if self.realtime:
+            return f"{self.policy} priority {self.priority}"
+        if self.reason:
+            return f"{self.policy}: real-time priority {self.requested} {self.reason}"
+        return self.policy
+
+    def as_dict(self) -> dict[str, object]:
+        """The fields for ``summary.json``."""
+        return {
+            "policy": self.policy,
+            "priority": self.priority,
+            "requested": self.requested,
+            "reason": self.reason,
+        }
+
+
+def current_scheduling() -> Scheduling:
+    """The calling thread's policy and priority."""
+    if not hasattr(os, "sched_getscheduler"):
+        return Scheduling("unsupported", 0)
+    policy = os.sched_getscheduler(0)
+    priority = os.sched_getparam(0).sched_priority
+    return Scheduling(_POLICY_NAMES.get(policy, f"policy {policy}"), priority)
+
+
+def _thread_ids() -> list[int]:
+    """Every thread of this process (the calling one alone where /proc is missing)."""
+    try:
+        return [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:
+        return [0]
+
+
+def request_realtime(priority: int) -> Scheduling:
+    """Put every thread of this process under ``SCHED_FIFO`` at ``priority``.
+
+    Args:
+        priority: 1-99 (higher runs first); 0 asks for nothing.
+
+    Returns:
+        The scheduling now in force; when the kernel refused, the ordinary
+        policy with the reason and the fix in ``reason``.
+
+    Raises:
+        ValueError: ``priority`` outside 0-99.
+    """
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"real-time priority must be 0-{MAX_PRIORITY}, got {priority}")
+    if priority == 0:
+        return current_scheduling()
+    if not hasattr(os, "sched_setscheduler"):
+        return Scheduling("unsupported", 0, priority, "is not supported on this OS")
+    param = os.sched_param(priority)
+    try:
+        for tid in _thread_ids():
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+            except ProcessLookupError:
+                continue  # the thread ended since the listing
+    except PermissionError:
+        return Scheduling(
+            current_scheduling().policy,
+            0,
+            priority,
+            "was refused: run as root, grant CAP_SYS_NICE "
+            "(setcap cap_sys_nice+ep on the interpreter) or raise the rtprio "
+            "limit (/etc/security/limits.conf, ulimit -r)",
+        )
+    except OSError as exc:
+        return Scheduling(
+            current_scheduling().policy, 0, priority, f"failed: {exc.strerror}"
+        )
+    return replace(current_scheduling(), requested=priority)

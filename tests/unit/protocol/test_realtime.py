@@ -1,0 +1,110 @@
+"""protocol.realtime: the SCHED_FIFO request, its refusal and the reason given.
+
+The kernel is replaced by a fake here (a unit test must not change the
+scheduling of the worker it runs in); tests/integration checks the real call
+through the processes' summaries.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from protocol import realtime
+from protocol.realtime import Scheduling, request_realtime
+
+
+class FakeKernel:
+    """os.sched_* over a table of threads, refusing when told to."""
+
+    def __init__(self, tids: list[int], refuse: OSError | None = None) -> None:
+        self.policy = {tid: os.SCHED_OTHER for tid in [0, *tids]}
+        self.priority = dict.fromkeys(self.policy, 0)
+        self.refuse = refuse
+        self.tids = tids
+
+    def setscheduler(self, tid: int, policy: int, param: os.sched_param) -> None:
+        if self.refuse is not None:
+            raise self.refuse
+        if tid not in self.policy:
+            raise ProcessLookupError(3, "No such process")
+        self.policy[tid] = policy
+        self.priority[tid] = param.sched_priority
+        if tid == self.tids[0]:
+            self.policy[0], self.priority[0] = policy, param.sched_priority
+
+    def install(self, monkeypatch: pytest.MonkeyPatch, listed: list[int]) -> None:
+        monkeypatch.setattr(os, "sched_setscheduler", self.setscheduler)
+        monkeypatch.setattr(os, "sched_getscheduler", lambda tid: self.policy[tid])
+        monkeypatch.setattr(
+            os, "sched_getparam", lambda tid: os.sched_param(self.priority[tid])
+        )
+        monkeypatch.setattr(realtime, "_thread_ids", lambda: listed)
+
+
+def test_every_listed_thread_gets_the_priority_and_a_vanished_one_is_skipped(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    kernel = FakeKernel([101, 102])
+    kernel.install(monkeypatch, listed=[101, 999, 102])  # 999 ended meanwhile
+    result = request_realtime(80)
+    assert result == Scheduling("SCHED_FIFO", 80, requested=80)
+    assert result.realtime
+    assert kernel.policy[101] == kernel.policy[102] == os.SCHED_FIFO
+    assert kernel.priority[101] == kernel.priority[102] == 80
+    assert result.describe() == "SCHED_FIFO priority 80"
+
+
+def test_a_refusal_keeps_the_ordinary_policy_and_names_the_fix(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    kernel = FakeKernel([101], refuse=PermissionError(1, "Operation not permitted"))
+    kernel.install(monkeypatch, listed=[101])
+    result = request_realtime(70)
+    assert not result.realtime
+    assert (result.policy, result.priority, result.requested) == ("SCHED_OTHER", 0, 70)
+    assert "CAP_SYS_NICE" in result.reason
+    assert result.describe().startswith(
+        "SCHED_OTHER: real-time priority 70 was refused"
+    )
+    assert result.as_dict()["requested"] == 70
+
+
+def test_another_os_error_is_reported_with_its_message(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    kernel = FakeKernel([101], refuse=OSError(22, "Invalid argument"))
+    kernel.install(monkeypatch, listed=[101])
+    result = request_realtime(60)
+    assert result.reason == "failed: Invalid argument"
+    assert not result.realtime
+
+
+def test_zero_asks_for_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    kernel = FakeKernel([101])
+    kernel.install(monkeypatch, listed=[101])
+    result = request_realtime(0)
+    assert result == Scheduling("SCHED_OTHER", 0)
+    assert kernel.policy[101] == os.SCHED_OTHER
+    assert result.describe() == "SCHED_OTHER"
+
+
+@pytest.mark.parametrize("priority", [-1, 100])
+def test_a_priority_outside_1_to_99_is_refused(priority: int) -> None:
+    with pytest.raises(ValueError, match="0-99"):
+        request_realtime(priority)
+
+
+def test_without_the_calls_the_platform_is_named(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delattr(os, "sched_setscheduler")
+    monkeypatch.delattr(os, "sched_getscheduler")
+    result = request_realtime(50)
+    assert result == Scheduling("unsupported", 0, 50, "is not supported on this OS")
+    assert realtime.current_scheduling() == Scheduling("unsupported", 0)
+
+
+def test_the_thread_listing_includes_the_caller() -> None:
+    assert len(realtime._thread_ids()) >= 1
