@@ -7,8 +7,9 @@ Theory of operation
 A cell (:mod:`protocol.cell`) places several arms in one world frame. Each
 arm's controller runs an :class:`ArmLink` beside its obstacle subscriber, with
 its own zenoh session: it **listens** on its own endpoint and **connects** to
-every other arm's (anchors.md: peers linked only through a third peer receive
-nothing, so every publisher is reached directly).
+every other arm's (peers linked only through a third peer receive nothing, so
+every publisher is reached directly: docs/architecture.md, "Zenoh: what the
+code relies on").
 
 * **Out.** Every ``publish_every``-th cycle (``arm_publish_every``, 5: 100 Hz
   at 500 Hz, the feed's rate) :meth:`ArmLink.cycle` places the arm's capsules at the

@@ -60,10 +60,9 @@ class ControllerConfig:
             subscriber again [s]; 0 = never.
         receive_spin_us: Poll for the next state without sleeping this long
             before it is due [µs]; 0 sleeps. 2000 (a whole period) keeps one core
-            busy and measured robot-side latency p50 247 µs / p99 464 µs in case
-            2, against 377-398 / 763-830 µs sleeping (500 gained nothing). Off by
-            default: on a 2-core machine the busy core starved the zenoh link
-            once in CI (the feed's scenes stopped arriving after a VM stall).
+            busy for a lower latency (docs/performance.md, "Polling for
+            states"). Off by default: on a 2-core machine that core is taken
+            from the other processes.
         cell_file: A cell of several arms: a cell name or file
             (:mod:`protocol.cell`); with ``arm``, this controller publishes
             its arm's link capsules and avoids the other arms

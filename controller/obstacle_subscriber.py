@@ -4,8 +4,9 @@ Theory of operation
 -------------------
 A zenoh subscriber with a ``RingChannel(1)`` handler keeps only the newest
 sample; the control loop calls :meth:`ObstacleSubscriber.poll` once per cycle,
-which never blocks (anchors.md: a plain callback runs on its own thread and
-contends for the GIL with a busy loop; ``try_recv`` does not). Each sample is
+which never blocks (a plain callback runs on its own thread and contends for
+the GIL with a busy loop; ``try_recv`` does not: docs/architecture.md, "Zenoh:
+what the code relies on"). Each sample is
 decoded and validated by :func:`protocol.obstacles.decode_scene`; a rejected one
 is counted and logged at most once a second and the previous scene stays in
 force (its age keeps growing, so the stale policy still applies).
@@ -154,8 +155,8 @@ class ObstacleSubscriber:
 
         Alternates a fresh declaration (:meth:`resubscribe`) with, when a
         ``reopen`` factory was given, a new zenoh session: a transport that
-        died silently (zenoh 1.10.2's low-latency one did, after process
-        stalls; README, Reliability) takes a redeclaration nowhere, while a
+        died silently (zenoh's low-latency one did, after process stalls;
+        docs/reliability.md) takes a redeclaration nowhere, while a
         fresh session links anew. The first session stays with its owner.
         """
         if self._reopen is None or self.resubscribes <= self.reopens:

@@ -8,14 +8,15 @@ state it processes. When the loop falls behind, several packages wait in the
 socket; :meth:`receive_state` then returns the newest and reports how many it
 skipped (as UR's own clients do), so a late cycle never compounds.
 
-Setup follows what real clients do (rtde-reference.md §2-3): ``V`` (protocol 2),
-``v``, one output recipe with the state and the swerve channel outputs, one input
-recipe with the command registers (both sized by the arm's joint count:
-exactly the standard map for six joints, the extension of
-:mod:`protocol.command_channel` otherwise) (``IN_USE`` means another client owns them:
-a clear error), then the program: if ``swerve_control`` is not running the link
-sends ``protocol.urscript``'s program to the script port (30003) and waits for
-``runtime_state`` PLAYING, then ``S``.
+Setup follows what real clients do (docs/protocol.md, "What real clients
+expect"): ``V`` (protocol 2), ``v``, one output recipe with the state and the
+swerve channel outputs, one input recipe with the command registers (both
+sized by the arm's joint count: exactly the standard map for six joints, the
+extension of :mod:`protocol.command_channel` otherwise) (``IN_USE`` means
+another client owns them: a clear error), then the program: if
+``swerve_control`` is not running the link sends ``protocol.urscript``'s
+program to the script port (30003) and waits for ``runtime_state`` PLAYING,
+then ``S``.
 
 The same code serves TCP (what a real UR offers) and the emulator's UDP
 extension (one package per datagram).
@@ -390,11 +391,9 @@ class RtdeLink:
 
         Blocking waits sleep in ``select`` until ``spin_us`` before the next state
         is due (one period after the last one), then poll without sleeping. A
-        process that sleeps between states wakes on a cold core: in case 2 its
-        compute p50 was 380-435 µs against 208 µs when it polled through the
-        whole period, and the robot-side latency p50 374-398 against 247 µs
-        (a 500 µs window gained nothing). Past twice the window the wait sleeps
-        again, so a stalled robot costs no CPU.
+        process that sleeps between states wakes on a cold core and computes
+        slower (docs/performance.md, "Polling for states"). Past twice the
+        window the wait sleeps again, so a stalled robot costs no CPU.
         """
         sock = self.sock
         assert sock is not None

@@ -22,7 +22,8 @@ their insides), on free loopback ports, all with one shared start instant
   (publishes its arm's capsules, avoids the others').
 * **Zenoh topology**: every publisher listens on its own free loopback port
   and every subscriber connects to all the publishers it needs, so no
-  message has to cross a third peer (anchors.md): the feed listens, each
+  message has to cross a third peer (docs/architecture.md, "Zenoh: what the
+  code relies on"): the feed listens, each
   controller's arm link listens and connects to the other controllers'
   (and to the feed, through its feed session), each emulator's truth
   session listens and connects to the other emulators'. Multicast scouting

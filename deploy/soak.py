@@ -143,7 +143,7 @@ counted in ``above``."""
 MID_STALL_US: Final = 3_000
 """The stall probe's own default threshold [µs]."""
 LONG_STALL_US: Final = 10_000
-"""A stall this long or longer is a VM stall of the kind anchors.md describes [µs]."""
+"""A stall this long is the machine's (docs/performance.md, "Machine stalls") [µs]."""
 MIN_SLOPE_SAMPLES: Final = 3
 """Samples needed for an RSS slope."""
 MIN_DURATION_S: Final = 5.0

@@ -16,7 +16,7 @@ Two clocks, for two jobs:
   counted, and the missed slots are skipped (no catch-up burst), staying on
   the same grid.
 
-Like the emulator (and unlike house-style's asyncio shells) the loop is
+Like the emulator (and unlike an asyncio shell) the loop is
 synchronous: zenoh's Python API is blocking and does its I/O on its own
 threads, so an event loop would add nothing but latency. SIGINT and SIGTERM
 are handled here, in one place, by setting the ``stop`` event the loop waits

@@ -55,11 +55,10 @@ class FeedConfig:
             instead of the embedded settings; ``listen`` and ``connect`` still
             override its endpoints.
         lowlatency: Zenoh's low-latency unicast transport (QoS off) with the
-            embedded settings. Off by default: with zenoh 1.10.2 its stream to
-            a subscriber died silently after process stalls (30 ms SIGSTOPs
-            of feed or subscriber every 200 ms: dead in 2 of 3 20-s runs, the
-            default transport 0 of 5; the controller then holds the arm by
-            its stale policy), for a latency gain within this VM's noise.
+            embedded settings. Off by default: its stream to a subscriber
+            died silently after process stalls, for a latency gain within the
+            noise (docs/reliability.md, "Zenoh's low-latency transport is
+            off").
         lease_s: Zenoh link lease with the embedded settings [s]: how soon
             peers notice a frozen feed.
         spin_us: Busy-wait before each deadline [µs]; 0 only sleeps.

@@ -124,8 +124,8 @@ class ScenePublisher:
     @property
     def matched(self) -> bool:
         """Whether some subscriber matches the scene key right now."""
-        # The 1.10.2 stub says bool, but it is a MatchingStatus object that is
-        # always truthy (anchors.md): read its ``matching``.
+        # The stub says bool, but it is a MatchingStatus object that is always
+        # truthy (docs/architecture.md, zenoh): read its ``matching``.
         status: Any = self._publisher.matching_status
         return bool(getattr(status, "matching", status))
 

@@ -7,7 +7,8 @@ discovery: a peer that listens on loopback and links only where it is told.
 with :meth:`zenoh.Config.from_file` instead, and ``listen``/``connect`` from
 the feed's own config still override its endpoints.
 
-What mattered (zenoh 1.10.2, anchors.md and measurements in the feed's tests):
+What mattered (docs/architecture.md, "Zenoh: what the code relies on", and the
+feed's tests):
 
 * ``scouting/multicast/enabled: false``: multicast scouting is on by default
   and would link any zenoh process on the LAN; endpoints are explicit here.
@@ -21,8 +22,8 @@ What mattered (zenoh 1.10.2, anchors.md and measurements in the feed's tests):
   feed (liveliness token gone) within about a second; a killed one is seen at
   once, as its TCP link closes.
 * ``transport/unicast/lowlatency: true`` with ``qos/enabled: false``
-  (``lowlatency`` option): the low-latency transport (anchors.md: 166 µs
-  median put → callback against 190-240 µs; here within the VM's noise). It
+  (``lowlatency`` option): the low-latency transport, off by default (its
+  gain is within the noise: docs/performance.md, "Zenoh on loopback"). It
   links with peers on the default transport too, and liveliness tokens and
   queries work over it; the integration tests run both ways.
 * ``scouting/gossip/enabled`` is left at zenoh's default (on, one hop): two

@@ -1,7 +1,7 @@
 """The swerve velocity command channel: a register protocol on RTDE's upper range.
 
 UR reserves the integer and double registers 24..47 for external RTDE clients
-(RTDE guide, "Register ranges"; rtde-reference.md §1.6), so the channel lives
+(docs/protocol.md, "Register ranges"), so the channel lives
 there and leaves 0..23 to fieldbus adapters and to ur_rtde's own script.
 
 Theory of operation

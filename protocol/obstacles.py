@@ -8,8 +8,8 @@ Wire layout (msgpack, ``schema_version`` 1): a map
 ``{"v": 1, "seq": int, "stamp_ns": int, "t": float, "src": str, "obs": [...]}``
 where each obstacle is the array
 ``[id, shape, [x, y, z], [qx, qy, qz, qw], [size...], [vx, vy, vz]]``.
-Arrays rather than maps keep a 10-obstacle scene at a few µs to pack
-(anchors.md: 4 µs for lists of tuples against 9 µs for dicts of dicts).
+Arrays rather than maps keep a scene small and cheap to pack (figures in
+docs/performance.md, "Costs of the parts").
 
 Decoding validates everything a hostile or broken publisher could get wrong:
 schema version, types, counts, finiteness, unit quaternions, positive sizes and

@@ -2,7 +2,7 @@
 
 Each process turns these into a ``zenoh.Config`` with ``insert_json5(key,
 json.dumps(value))`` (protocol itself imports no zenoh). What they fix
-(anchors.md, zenoh 1.10.2):
+(docs/architecture.md, "Zenoh: what the code relies on"):
 
 * ``mode: peer`` with explicit endpoints: the embedded default needs no router;
 * ``scouting/multicast/enabled: false``: multicast scouting is on by default and

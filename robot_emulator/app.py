@@ -1,6 +1,6 @@
 """The emulator process: build the robot, serve it, summarise on exit.
 
-Unlike the asyncio shells in house-style.md, the emulator runs one synchronous
+Unlike an asyncio shell, the emulator runs one synchronous
 ``selectors`` loop (see :mod:`robot_emulator.server`): a hard 500 Hz cycle with
 I/O served in its slack is simpler to reason about, and measurably steadier,
 than an event loop whose callbacks the tick would have to share the GIL with.

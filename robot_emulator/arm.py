@@ -12,7 +12,7 @@ Each step has three stages.
 1. **Desired velocity.** The active command (each replaces the previous one)
    proposes the joint velocity ``qd_des`` for the end of the step:
 
-   * ``speedj(qd_target, a)`` (URScript semantics, rtde-reference §6):
+   * ``speedj(qd_target, a)`` (URScript semantics, docs/protocol.md, "speedj"):
      ``delta = qd_target - qd_now``; the leading axis (largest ``|delta|``)
      changes at ``a``, the others proportionally, so all arrive together after
      ``T = max|delta| / a``: ``qd_des(k) = qd_now + min(1, k dt / T) delta``.

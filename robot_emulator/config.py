@@ -27,7 +27,7 @@ __all__ = [
 ]
 
 DEFAULT_VERSION: Final = (5, 11, 1, 108318)
-"""PolyScope 5.11.1 (e-Series, 500 Hz): the version rtde-reference.md recommends."""
+"""PolyScope 5.11.1 (e-Series, 500 Hz; docs/protocol.md, "Controller version")."""
 CB3_VERSION: Final = (3, 15, 7, 106331)
 """A CB3 version for the 125 Hz mode."""
 PROGRAMS: Final = ("swerve_control", "rtde_control")

@@ -1,8 +1,9 @@
 r"""The pure logic of UR's Dashboard Server (TCP 29999): one line in, one line out.
 
 Sources:
-    * rtde-reference.md §5 (commands clients actually use) and §3.3 step 2 (what
-      SDU ur_rtde's ``RTDEControlInterface`` reads at startup).
+    * docs/protocol.md, "Dashboard server" (commands clients actually use) and
+      "ur-rtde: control interface" (what SDU ur_rtde's
+      ``RTDEControlInterface`` reads at startup).
     * URCL ``src/ur/dashboard_client_implementation_g5.cpp``: the response
       regexes in ``g_command_list`` and the follow-up polls (``power on`` waits
       for ``Robotmode: (IDLE|RUNNING)``, ``load`` waits for

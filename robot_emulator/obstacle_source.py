@@ -19,7 +19,7 @@ clearance on the same snapshot as ``actual_q``. A source never blocks.
   statistics report negative times for them.
 * :class:`FeedSource` subscribes to the feed's scene key with a
   ``RingChannel(1)`` handler and calls ``try_recv()`` once per tick
-  (anchors.md: never blocks, needs no thread, keeps only the newest scene).
+  (never blocks, needs no thread, keeps only the newest scene).
   Each message is decoded by :func:`protocol.obstacles.decode_scene`; a
   rejected one is counted and logged at most once a second and the previous
   scene stays in force. The age of the scene in force (``time.time_ns()``

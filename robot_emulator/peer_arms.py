@@ -36,7 +36,7 @@ contact. Each emulator therefore needs the others' truth, and gives its own:
 
 Opened with its own zenoh session, which listens on this emulator's endpoint
 and connects to the other emulators' (every publisher is reached directly;
-anchors.md).
+docs/architecture.md, "Zenoh: what the code relies on").
 """
 
 from __future__ import annotations

@@ -10,9 +10,9 @@ one consistent state:
 1. Until 300 µs (``spin_us``) before the next tick deadline, block in
    ``selectors.select`` and serve every socket that is ready: accept, read,
    decode, reply to setup requests, apply inputs, flush pending output.
-2. Spin on the monotonic clock to the deadline (anchors.md: sleeping alone
-   gives a period p99 of 2.05-2.18 ms on these VMs, sleep-then-spin 2.004-2.016
-   ms), poll the sockets once more without blocking so that input that arrived
+2. Spin on the monotonic clock to the deadline (sleeping alone misses it by
+   far more: docs/performance.md, "Timing a 500 Hz loop in Python"), poll the
+   sockets once more without blocking so that input that arrived
    during the spin counts for this tick, then run :meth:`Robot.tick` and send
    each streaming client its data package if the tick falls on its decimation.
    Just before the tick, the obstacle source (scenario or feed, if any) is

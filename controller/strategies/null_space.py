@@ -2,7 +2,7 @@ r"""Null-space collision avoidance: a constraint task along the closest-point li
 
 References:
     * "Collision Avoidance Control Using Null Space Criteria" (seed paper
-      001, plain text in ``/work/shared/seeds``; called "the paper" below):
+      001 of the comparison; called "the paper" below):
       §3 eqs. 1-6 (redundant inverse kinematics, null-space projection),
       §4 eqs. 7-11 (constraint task, augmented Jacobian), §5 eq. 12 (the
       collision-avoidance Jacobian between the closest points, the avoidance

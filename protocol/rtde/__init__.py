@@ -1,7 +1,7 @@
 """Sans-I/O RTDE (UR Real-Time Data Exchange), protocol versions 1 and 2.
 
 Bytes in, events out: no sockets, threads or clocks. See :mod:`.connection` for
-the theory of operation and rtde-reference.md for the wire facts it encodes.
+the theory of operation and docs/protocol.md for the wire facts it encodes.
 """
 
 from protocol.rtde.connection import (

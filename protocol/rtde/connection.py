@@ -5,7 +5,7 @@ Theory of operation
 RTDE is request/reply during setup and a one-way stream afterwards. Every
 request (``V v O I S P``) gets exactly one reply, in order, and clients rely on
 that: ur_rtde reads one package after each request without checking its type
-(rtde-reference.md §0 rule 2). :class:`RTDEConnection` therefore keeps the
+(docs/protocol.md, "One reply per request"). :class:`RTDEConnection` therefore keeps the
 queue of requests awaiting a reply. Receiving a request (server) or sending one
 (client) appends to it; the matching reply pops it. A reply with no matching
 request is the replier's error: local when we send it, remote when we receive

@@ -3,7 +3,7 @@
 Types follow UR's client library (``URCL src/rtde/data_package.cpp g_type_list``),
 cross-checked with the RTDE guide's tables and with ur_rtde's own decoder
 (``SDU src/robot_state.cpp``), which decodes by its own table and so requires the
-types to match exactly (rtde-reference.md §1.5, §3.1).
+types to match exactly (docs/protocol.md, "Variables").
 
 Names are UR's, verbatim, including the inconsistency that analog outputs are
 ``standard_analog_output0`` as outputs and ``standard_analog_output_0`` as
@@ -184,7 +184,7 @@ OUTPUTS: Final[dict[str, Variable]] = _table(
     Variable("collision_detection_ratio", _D.DOUBLE),
     Variable("time_scale_source", _D.INT32),
     Variable("tcp_offset", _D.VECTOR6D),
-    # rtde-reference.md §1.5 lists it without a version; 5.23 is unverified.
+    # Documented without a version; 5.23 is unverified (docs/protocol.md, "Variables").
     Variable("actual_TCP_acceleration", _D.VECTOR6D, (5, 23, 0), None),
     Variable("output_bit_registers0_to_31", _D.UINT32),
     Variable("output_bit_registers32_to_63", _D.UINT32),

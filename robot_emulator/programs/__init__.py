@@ -7,12 +7,12 @@ emulates the program it recognises:
 
 * :func:`is_complete_program` says when a streamed upload is whole, i.e. a
   top-level ``def …():`` (or ``sec …():``) block has reached its matching
-  ``end`` (rtde-reference.md §3.6 step 3);
+  ``end``;
 * :func:`parse_program_name` names it (``rtde_control`` is SDU ur_rtde's script,
-  ``swerve_control`` ours; rtde-reference.md §0 rule 6);
+  ``swerve_control`` ours; docs/emulator.md, "Programs");
 * :func:`parse_register_offset` reads the register offset ur_rtde injects as
-  digits after the line ``# int register offset`` (rtde-reference.md §3.3
-  step 8: ``global reg_offset_int = # int register offset\n0    global …``).
+  digits after the line ``# int register offset`` (docs/protocol.md, "ur-rtde:
+  control interface": ``global reg_offset_int = # int register offset\n0 …``).
 
 Blocks that close with ``end`` are ``def``, ``sec``, ``thread``, ``if``,
 ``while`` and ``for``; ``elif`` and ``else`` continue the ``if`` they belong

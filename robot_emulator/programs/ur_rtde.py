@@ -1,9 +1,10 @@
 """Native emulation of ur_rtde's control script (``rtde_control.script``).
 
 SDU ur_rtde's ``RTDEControlInterface`` uploads a URScript program to port 30003
-and then drives it through RTDE registers (rtde-reference.md §3.4). The emulator
-cannot run URScript, so when a program named ``rtde_control`` arrives it runs
-this class instead, which follows the same register protocol:
+and then drives it through RTDE registers (docs/protocol.md, "ur-rtde's
+register protocol"). The emulator cannot run URScript, so when a program
+named ``rtde_control`` arrives it runs this class instead, which follows the
+same register protocol:
 
 * ``input_int_register_<off>`` holds the command id, ``output_int_register_<off>``
   the acknowledgement (1 ready for a command, 2 done with it), where ``off`` is
@@ -54,7 +55,7 @@ STOP_SCRIPT: Final = 255
 REALTIME: Final = frozenset(
     {6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 )
-"""Commands ur_rtde's script processes every cycle (rtde-reference.md §3.4)."""
+"""Commands ur_rtde's script processes every cycle (docs/protocol.md)."""
 MODELLED_REALTIME: Final = frozenset({SPEEDJ, SERVOJ})
 ASYNC_RUNNING_BIT: Final = 1 << 15
 ASYNC_FINISHED: Final = -1

@@ -160,7 +160,7 @@ def test_capsules_from_the_wrong_arm_are_rejected(
 ) -> None:
     left, right, _ = links
     # Connected to the receiver directly (a third peer reached only through
-    # left would not be routed: anchors.md).
+    # left would not be routed: docs/architecture.md, "Zenoh: what the code relies on").
     session = zenoh.open(zenoh_arm_config([], list(right.listen)))
     try:
         publisher = session.declare_publisher(arm_capsules_key("two_arm_cell", "left"))

@@ -107,7 +107,7 @@ def receive_until(
 def wait_matched(publisher: zenoh.Publisher, emu: EmulatorProcess) -> None:
     """Until the emulator's subscriber matches (puts before that are lost)."""
     deadline = time.monotonic() + 10.0
-    # The stubs say bool; 1.10.2 returns an always-truthy status (anchors.md).
+    # The stubs say bool; zenoh returns an always-truthy status (docs/architecture.md).
     while not cast(Any, publisher.matching_status).matching:
         assert time.monotonic() < deadline, emu.log_text()
         time.sleep(0.01)

@@ -173,8 +173,8 @@ def test_second_client_gets_in_use_and_the_owner_is_unaffected(
     assert set(refused.types) == {"IN_USE"}
     assert other.accepted
     assert s["controller_exit_code"] == 0
-    # (No assertion on watchdog trips: a 10-23 ms VM stall trips the 10 ms
-    # watchdog now and then, intruder or not; anchors.md.)
+    # (No assertion on watchdog trips: a VM stall trips the 10 ms watchdog
+    # now and then, intruder or not; docs/performance.md, "Machine stalls".)
     assert s["link_losses"] == 0
     assert s["rejected_commands"] == 0
     assert s["lost_commands"] == 0

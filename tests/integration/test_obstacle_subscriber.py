@@ -55,7 +55,7 @@ def link(
         subscriber_session, reopen=lambda: zenoh.open(zenoh_config([endpoint]))
     )
     deadline = time.monotonic() + 10.0
-    # matching_status is an always-truthy object (anchors.md): read .matching.
+    # matching_status is always truthy (docs/architecture.md, zenoh): read .matching.
     while not getattr(publisher.matching_status, "matching", False):
         assert time.monotonic() < deadline, "subscriber never matched"
         time.sleep(0.01)

@@ -3,8 +3,8 @@
 Every test starts ``python -m robot_emulator`` on its own 127.0.0.x address with
 UR's fixed ports (ur_rtde cannot be told others) and drives it through the real
 ``rtde_receive``, ``rtde_control``, ``rtde_io`` and ``dashboard_client``
-modules. Expected behaviour is rtde-reference.md §3 (ur_rtde) and §5
-(dashboard). Input registers written by ``RTDEIOInterface`` cannot be read
+modules. Expected behaviour is docs/protocol.md, "What real clients expect"
+and "Dashboard server". Input registers written by ``RTDEIOInterface`` cannot be read
 back through ur_rtde (it has no getter for them), so a minimal RTDE reader
 built from raw sockets and ``struct`` (``tests/interop/ur_clients.py``) reads
 them as outputs (RTDE guide: input registers may be requested as outputs),

@@ -63,7 +63,7 @@ def test_channel_needs_the_upper_range_versions() -> None:
 
 
 def test_channel_avoids_ur_rtde_lower_range_registers() -> None:
-    # ur_rtde's script uses registers 0..23 by default (rtde-reference.md §3.4).
+    # ur_rtde's script uses registers 0..23 by default (docs/protocol.md).
     used = {_index(n) for n in (*cc.COMMAND_INPUTS, *cc.STATE_OUTPUTS)}
     assert min(used) >= 24
 

@@ -54,7 +54,7 @@ def test_parse_names_rejects_non_ascii() -> None:
 
 
 def test_server_accepts_ur_rtde_trailing_comma_in_o(pair_v2: ConnectionPair) -> None:
-    # ur_rtde: double frequency, then "a,b,c," (rtde-reference.md §0 rule 4).
+    # ur_rtde: double frequency, then "a,b,c," (docs/protocol.md, "O: output setup").
     wire = raw_package(
         "O", bytes.fromhex("407f400000000000") + b"timestamp,actual_q,robot_mode,"
     )

@@ -255,7 +255,7 @@ def test_output_data_for_no_recipe_is_a_local_error(pair_v2: ConnectionPair) -> 
 
 
 def test_client_may_send_input_data_before_start(pair: ConnectionPair) -> None:
-    # SDU RTDEIOInterface never sends S (rtde-reference.md §1.3 U).
+    # SDU RTDEIOInterface never sends S (docs/protocol.md, "U: data package").
     pair.setup_inputs(["speed_slider_mask", "speed_slider_fraction"], recipe_id=4)
     events = pair.client_sends(DataPackage(4, (1, 0.5)))
     assert events == [

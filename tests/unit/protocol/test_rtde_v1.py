@@ -1,4 +1,4 @@
-"""Protocol v1 specifics (rtde-reference.md §1.3) and version negotiation."""
+"""Protocol v1 and version negotiation (docs/protocol.md, "V: protocol version")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The variable table against rtde-reference.md §1.5, §1.6 and §3.2.
+"""The variable table against docs/protocol.md ("Variables", "Register ranges").
 
 The documented names and types are written out here by hand, from the
 reference, rather than derived from the code under test.

@@ -1,4 +1,4 @@
-"""Unit tests for the pure Dashboard Server logic (rtde-reference.md §5)."""
+"""The pure Dashboard Server logic (docs/protocol.md, "Dashboard server")."""
 
 from __future__ import annotations
 
@@ -306,7 +306,7 @@ def test_version_is_built_from_the_backend(
 
 def test_polyscope_version_satisfies_clients(session: DashboardSession) -> None:
     reply = session.handle_line("PolyscopeVersion").rstrip("\n")
-    # ur_rtde: the reply must contain \d+.\d+.\d+.\d+ (rtde-reference §3.3).
+    # ur_rtde: the reply must contain \d+.\d+.\d+.\d+ (docs/protocol.md).
     assert re.search(r"\d+\.\d+\.\d+\.\d+", reply)
     # URCL: (?:URSoftware ).* and the version between the first " " and " (".
     assert re.fullmatch(r"(?:URSoftware ).*", reply)

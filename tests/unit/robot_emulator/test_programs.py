@@ -16,8 +16,9 @@ from robot_emulator.programs import (
     parse_register_offset,
 )
 
-# A synthetic text shaped like ur_rtde 1.6.5's upload (rtde-reference.md §3.3
-# step 8): the offsets are injected as digits after the marker comments.
+# A synthetic text shaped like ur_rtde 1.6.5's upload (docs/protocol.md,
+# "ur-rtde: control interface"): the offsets are injected as digits after the
+# marker comments.
 UR_RTDE_LIKE = (
     "def rtde_control():\n"
     "    global reg_offset_float = # float register offset\n"
