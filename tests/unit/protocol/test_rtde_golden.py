@@ -185,7 +185,7 @@ def test_golden_table_covers_every_type_version_and_direction() -> None:
 
 
 def test_golden_table_quotes_the_reference_examples() -> None:
-    """The examples of rtde-reference.md appear verbatim in the table."""
+    """The examples quoted in docs/protocol.md appear verbatim in the table."""
     quoted = {
         "00 05 56 00 02",
         "00 05 56 00 01",
