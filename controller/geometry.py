@@ -52,12 +52,13 @@ Per obstacle shape
 * **capsule**: closest points of two segments (the link axis and the
   obstacle axis), Ericson's clamped solution (:func:`segment_segment_closest`),
   vectorised over all pairs the same way; ``P_o`` is then the closest point
-  on the obstacle's axis and the distance is as for spheres. Measured for
-  8 capsule obstacles (64 pairs): ~35-65 µs in numpy against ~190 µs for
-  ``coal.distance`` in a Python loop, so numpy it is.
+  on the obstacle's axis and the distance is as for spheres. Vectorised
+  numpy beat ``coal.distance`` in a Python loop by several times for 8
+  capsule obstacles (docs/performance.md, "Costs of the parts"), so numpy it
+  is.
 * **box**: ``coal.distance`` (GJK/EPA, signed distance) between the capsule
-  and the box, one Python call per pair (~5 µs each with the result reads):
-  fine for a few boxes, the cost to watch for many. ``P_r`` is the capsule
+  and the box, one Python call per pair: fine for a few boxes, the cost to
+  watch for many. ``P_r`` is the capsule
   witness moved by one radius against the normal, onto the axis.
 
 Only the ``(N, m)`` scalars (``d``, ``d_o``, ``x``) are computed eagerly; the
@@ -679,11 +680,9 @@ class SceneBuilder:
     Hold one per control loop (:class:`~controller.loop.ControlStep` does);
     :func:`compute_scene` makes a throwaway one.
 
-    Performance of one call (2-vCPU VM, UR5e's 8 capsules, medians; a fresh
-    obstacle list / the same tuple again): spheres ~19 / 9 µs for 1 obstacle,
-    ~27 / 10 µs for 8, ~59 / 13 µs for 50, ~95 / 16 µs for 100; capsules
-    ~50 / 30 µs for 1, ~67 / 35 µs for 8; boxes ~45 µs per box (8 coal
-    calls). Reading the ``Obstacle`` dataclasses is most of a fresh call.
+    Reading the ``Obstacle`` dataclasses is most of a call with a fresh
+    obstacle list; the same tuple again reuses the table (figures:
+    docs/performance.md, "Costs of the parts").
 
     Args:
         model: The robot model whose capsules are measured.

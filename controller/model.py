@@ -41,12 +41,11 @@ which runs the forward kinematics pass itself (pinocchio documents that it
 Everything else (TCP Jacobian, point Jacobians, capsule segments) reads those
 results; segments are computed once per update on first request.
 
-Performance (2-vCPU VM, pin 4.1.0, medians of single calls): the update
-~5 µs, ``tcp_jacobian`` ~0.4 µs, ``point_jacobian`` ~5 µs,
-``capsule_segments`` ~14 µs (first call after an update: one read of each
-carrying DH frame, one product for all endpoints, then the products the
-distance code needs). Each Python access to a pinocchio object costs ~0.5 µs,
-so the hot paths read as few as possible.
+Performance: ``capsule_segments`` is computed on the first call after an
+update (one read of each carrying DH frame, one product for all endpoints,
+then the products the distance code needs). Each Python access to a pinocchio
+object costs about as much as a small product, so the hot paths read as few
+as possible (figures: docs/performance.md, "Costs of the parts").
 """
 
 from __future__ import annotations

@@ -30,7 +30,7 @@ built as mink-style named tuples (:class:`Objective`, :class:`Equality`,
   solving strictly convex quadratic programs", Math. Programming 27:1-33,
   1983, doi:10.1007/BF02591962). A regularised equality (``delta > 0``) is
   folded into the objective first, so quadprog only sees hard equalities of
-  full row rank. ~10 µs a call for 7 variables.
+  full row rank.
 
 :func:`solve_batch` combines the two: the KKT solution of every right-hand
 side, and quadprog only for the columns whose KKT solution leaves the bounds

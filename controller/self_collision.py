@@ -105,9 +105,9 @@ Opting in (any strategy): build once per model, e.g.
 ``pairs = [*scene, *sc.scene()]``; or, vectorised, read ``sc.scene().d`` and
 ask :meth:`SelfDistanceScene.gradient_rows` for the pairs in range.
 
-Cost (2-vCPU VM, UR5e, 11 kept pairs): :meth:`SelfCollision.scene` ~30 µs
-(the capsule segments are shared with the obstacle scene), one pair with its
-Jacobian ~15 µs; :func:`select_pairs` ~0.1 s once per description (cached).
+Cost: :meth:`SelfCollision.scene` shares the capsule segments with the
+obstacle scene; :func:`select_pairs` runs once per description (cached).
+Figures: docs/performance.md, "Costs of the parts".
 Pure numpy; no coal, no I/O.
 """
 

@@ -43,17 +43,13 @@ minimum translation that separates them (e.g. two crossing capsule axes give
 ``-(r + r_obstacle)``).
 
 Cost: a fixed number of numpy calls per shape class, whatever the number of
-obstacles (numpy's per-call overhead, 0.3-4 µs here, not arithmetic, is what
-it costs), plus a Python loop converting a new obstacle sequence (skipped when
-the caller hands in the same sequence object as last cycle; box orientations
-and sizes are cached, as obstacles translate but never turn). Medians on the
-2-vCPU development VM, 8 UR5e capsules, obstacles clear of the arm, same
-sequence / a new sequence every call (``test_clearance.py::test_update_cost``,
-``-m bench``): spheres 1/8/50: 24/28/39 and 27/35/67 µs; spheres and capsules
-1/8/50: 24/42/59 and 27/58/106 µs; boxes 1/8/50: 59/73-99/160 and
-64/110-134/194 µs; 8 boxes of which 2 penetrate the arm (the depth path):
-118-127 µs. The caller's :meth:`Kinematics.capsule_segments_in_base` adds
-21 µs, and is skipped, like everything else, when there are no obstacles.
+obstacles (numpy's per-call overhead, not arithmetic, is what it costs), plus
+a Python loop converting a new obstacle sequence (skipped when the caller
+hands in the same sequence object as last cycle; box orientations and sizes
+are cached, as obstacles translate but never turn). The caller's
+:meth:`Kinematics.capsule_segments_in_base` is skipped, like everything else,
+when there are no obstacles. Figures and the bench test that measures them:
+docs/performance.md, "Costs of the parts".
 """
 
 from __future__ import annotations
@@ -117,7 +113,7 @@ _PAIR_SJ: Final = _PAIRS[:, 3][:, None]
 # The kernels take the arm's per-cycle quantities precomputed once
 # (``d1 = p1 - p0``, ``a = d1.d1`` (n, 1), ``p0d1 = p0.d1`` (n, 1)) and the
 # obstacles' per-scene ones, and use matrix products for the pairwise dot
-# products: numpy's per-call overhead (0.3-4 µs here), not arithmetic, is the
+# products: numpy's per-call overhead, not arithmetic, is the
 # cost, so every line below is one or two calls over all pairs at once.
 
 

@@ -33,15 +33,14 @@ Conventions (see :mod:`protocol.robots.description`):
   of the robot elbow in base coordinates", and the DH point is the one any
   DH-based implementation reproduces.
 
-Performance: :meth:`Kinematics.update` (pose, twist and elbow from ``q`` and
-``qd`` in one FK pass) costs about 23 µs median (worst of 15 batches: 27 µs)
-on the 2-vCPU development VM (Python 3.11, numpy 2.4; UR5e, 6 DOF), against a
-budget of 60 µs at 500 Hz; calling :meth:`Kinematics.tcp_pose` and
-:meth:`Kinematics.tcp_speed` separately costs about 33 µs (two FK passes), and
-:meth:`Kinematics.capsule_segments_in_base` about 21 µs. The per-call work is
+Performance: :meth:`Kinematics.update` computes pose, twist and elbow from
+``q`` and ``qd`` in one FK pass, within a budget of 60 µs at 500 Hz (a bench
+test holds it there); calling :meth:`Kinematics.tcp_pose` and
+:meth:`Kinematics.tcp_speed` separately costs two passes. The per-call work is
 one vectorised ``cos``/``sin``, one broadcast to fill the six DH matrices, six
-4x4 products into a preallocated buffer, a hand-written cross product (numpy's
-``np.cross`` alone costs ~25 µs here) and scalar maths for the rotation vector.
+4x4 products into a preallocated buffer, a hand-written cross product
+(``np.cross`` alone would cost about the whole update) and scalar maths for
+the rotation vector. Figures: docs/performance.md, "Costs of the parts".
 """
 
 from __future__ import annotations

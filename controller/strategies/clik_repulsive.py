@@ -312,7 +312,8 @@ def dls_solve(
     symmetric solve and one product. ``lambda = 0`` only when ``sigma_min >=
     epsilon > 0``, so the system is never singular then; with ``lambda_max =
     0`` and a rank-deficient ``J`` the pseudo-inverse is used instead. This
-    costs ~11 µs for 6x6 against ~18 µs through ``numpy.linalg.svd``.
+    is cheaper than ``numpy.linalg.svd`` (docs/performance.md, "Costs of the
+    parts").
 
     Args:
         a: The matrix ``J`` to invert, shape (k, n).

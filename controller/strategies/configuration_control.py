@@ -856,8 +856,8 @@ class ConfigurationControl:
     def prepare(self, model: RobotModel) -> None:
         """Build the self-collision pair set now, not on the first step.
 
-        The first build for a description samples its configurations (~60 ms
-        on the 2-vCPU VM, more under load); a loop that calls this before
+        The first build for a description samples its configurations (tens
+        of milliseconds, more under load); a loop that calls this before
         its first cycle (with the model updated to the start ``q``) keeps
         that out of the real-time path. Without a call, :meth:`step` does it.
 
