@@ -37,21 +37,10 @@ DEAD_REFERENCES = tuple(
 )
 
 # Directories that are not the repository's content: environments, caches,
-# run outputs, build artefacts.
-SKIP_DIRS = frozenset(
-    {
-        ".git",
-        ".mypy_cache",
-        ".pytest_cache",
-        ".ruff_cache",
-        ".hypothesis",
-        "runs",
-        "bench-results",
-        "build",
-        "dist",
-        "__pycache__",
-    }
-)
+# run outputs, build artefacts. Hidden directories are tools' own (.git, .venv,
+# caches), except the CI script's.
+SKIP_DIRS = frozenset({"runs", "bench-results", "build", "dist", "__pycache__"})
+KEPT_HIDDEN_DIRS = frozenset({".ci", ".github"})
 
 _LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")
 _FENCE = re.compile(r"^\s*(```|~~~)")
@@ -150,10 +139,12 @@ def test_front_page_fits_its_budget() -> None:
 
 def _repository_files() -> Iterator[Path]:
     for path in ROOT.rglob("*"):
-        parts = path.relative_to(ROOT).parts
+        folders = path.relative_to(ROOT).parts[:-1]
         if any(
-            part in SKIP_DIRS or part.startswith(".venv") or part.endswith(".egg-info")
-            for part in parts
+            part in SKIP_DIRS
+            or part.endswith(".egg-info")
+            or (part.startswith(".") and part not in KEPT_HIDDEN_DIRS)
+            for part in folders
         ):
             continue
         if path.is_file():
