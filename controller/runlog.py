@@ -34,6 +34,8 @@ from typing import Any, Final
 
 import numpy as np
 
+from protocol.stats import summarize
+
 __all__ = ["COLUMNS", "CycleLog"]
 
 COLUMNS: Final = {
@@ -99,13 +101,8 @@ class CycleLog:
         return target
 
 
-def stats(values: np.ndarray[Any, np.dtype[np.float64]]) -> dict[str, float | None]:
-    """p50, p99 and max of the finite values (None when there are none)."""
-    finite = values[np.isfinite(values)]
-    if finite.size == 0:
-        return {"p50": None, "p99": None, "max": None}
-    return {
-        "p50": float(np.percentile(finite, 50)),
-        "p99": float(np.percentile(finite, 99)),
-        "max": float(finite.max()),
-    }
+def stats(
+    values: np.ndarray[Any, np.dtype[np.float64]],
+) -> dict[str, float | int | None]:
+    """Count, p50, p99 and max of the finite values (``protocol.stats.summarize``)."""
+    return summarize(values.tolist())

@@ -34,6 +34,7 @@ import zenoh
 from protocol.keys import scene_key
 from protocol.robots import get_description
 from protocol.scenario import Scenario, ScenarioError, load_scenario
+from protocol.stats import summarize
 from robot_emulator.config import DEFAULT_ROBOT, EmulatorConfig
 from robot_emulator.errors import EmulatorError
 from robot_emulator.obstacle_source import (
@@ -48,7 +49,6 @@ from robot_emulator.programs.swerve import SwerveProgram
 from robot_emulator.programs.ur_rtde import URRtdeProgram
 from robot_emulator.robot import Robot, RobotIdentity
 from robot_emulator.server import EmulatorServer
-from robot_emulator.stats import summarize
 
 __all__ = ["build_obstacle_source", "build_robot", "robot_name", "run", "summary"]
 

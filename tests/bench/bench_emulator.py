@@ -23,8 +23,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from protocol import command_channel as cc
+from protocol.stats import summarize
 from robot_emulator.programs import load_swerve_program
-from robot_emulator.stats import summarize
 from tests.support.processes import EmulatorProcess
 from tests.support.rtde_client import RtdeTestClient
 

@@ -1,0 +1,5 @@
+"""``python -m deploy.soak``."""
+
+from deploy.soak.cli import main
+
+raise SystemExit(main())
