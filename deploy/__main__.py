@@ -1,5 +1,5 @@
-"""``python -m deploy``."""
+"""``python -m deploy``: the main job (:mod:`deploy.run`), as ``swerve run``."""
 
-from deploy.cli import main
+from deploy.run import main
 
 raise SystemExit(main())

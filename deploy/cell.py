@@ -50,13 +50,13 @@ from typing import IO, Any, Final
 from deploy.launcher import (
     _ADDRESS,
     _free_port,
-    _link_latest,
     _Process,
-    _read_json,
     _start,
     _stop,
     _wait_ready,
+    emulator_command,
 )
+from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.cell import Cell, CellError, load_cell
 
 __all__ = ["CellOptions", "main", "run_cell"]
@@ -129,10 +129,7 @@ def run_cell(
     """
     cell = load_cell(options.cell)
     cell_arg = cell.source_path or options.cell
-    if options.out:
-        run_dir = Path(options.out)
-    else:
-        run_dir = Path(options.runs_root) / time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(options.out) if options.out else stamped_dir(options.runs_root)
     run_dir.mkdir(parents=True, exist_ok=True)
     host = options.host
     feed_endpoint = f"tcp/{host}:{_free_port(host)}"
@@ -169,28 +166,19 @@ def run_cell(
         emulators: dict[str, _Process] = {}
         for arm in cell.arms:
             arm_dir = run_dir / arm.name
-            q0 = ",".join(repr(x) for x in arm.scenario.q0)
             others = [truth_endpoints[p.name] for p in cell.peers(arm.name)]
             emulator = _start(
                 f"emulator-{arm.name}",
                 [
-                    "robot_emulator",
-                    "--host",
-                    host,
-                    "--port",
-                    "0",
-                    "--dashboard-port",
-                    "0",
-                    "--script-port",
-                    "0",
-                    "--summary",
-                    str(arm_dir / "emulator_summary.json"),
-                    "--set",
-                    f"q0={q0}",
-                    "--set",
-                    "status_interval_s=0",
-                    "--scenario",
-                    arm.scenario_arg,
+                    *emulator_command(
+                        host=host,
+                        scenario=arm.scenario_arg,
+                        q0=arm.scenario.q0,
+                        summary=arm_dir / "emulator_summary.json",
+                        start_at_ns=start_at_ns,
+                    ),
+                    "--cell",
+                    cell.name,
                     "--cell-file",
                     cell_arg,
                     "--arm",
@@ -198,7 +186,6 @@ def run_cell(
                     "--arm-listen",
                     truth_endpoints[arm.name],
                     *[x for e in others for x in ("--arm-connect", e)],
-                    *common,
                     *options.emulator_args,
                 ],
                 arm_dir / "emulator.log",
@@ -270,7 +257,7 @@ def run_cell(
         json.dump(summary, fh, indent=2, sort_keys=True)
         fh.write("\n")
     if options.out is None:
-        _link_latest(run_dir, Path(options.runs_root))
+        link_latest(run_dir, Path(options.runs_root))
     return summary
 
 
@@ -285,8 +272,8 @@ def merge_cell(run_dir: Path, cell: Cell) -> dict[str, Any]:
     """
     arms: dict[str, Any] = {}
     for arm in cell.arms:
-        ctl = _read_json(run_dir / arm.name / "controller_summary.json")
-        emu = _read_json(run_dir / arm.name / "emulator_summary.json")
+        ctl = read_json(run_dir / arm.name / "controller_summary.json")
+        emu = read_json(run_dir / arm.name / "emulator_summary.json")
         link = ctl.get("arm_link") or {}
         arms[arm.name] = {
             "goal_reached": ctl.get("goal_reached"),

@@ -1,98 +1,107 @@
-"""``python -m deploy``: run the three processes for one scenario on loopback."""
+"""``swerve``: one command for every deploy tool, ``swerve COMMAND [ARGS...]``.
+
+Each command is a deploy tool's own ``main(argv)``, given the arguments after
+the command's name unchanged, so ``swerve soak --duration 60`` is
+``python -m deploy.soak --duration 60`` and each keeps its own ``--help``.
+Only the chosen tool is imported (some import matplotlib or zenoh).
+
+Exit codes: the tool's (0 done, 1 it ran and failed, 2 bad usage); 2 for an
+unknown or missing command.
+"""
 
 from __future__ import annotations
 
-import argparse
-import json
-import logging
+import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from importlib import metadata
+from typing import Final, NamedTuple
 
-from deploy.launcher import RunOptions, launch
+__all__ = ["COMMANDS", "Command", "help_text", "main"]
 
-__all__ = ["main"]
+USAGE_ERROR: Final = 2
 
-_EPILOG = """\
-examples:
-  python -m deploy                                  # case 2, mode I: the main job
-  python -m deploy --scenario case3 --mode III
-  python -m deploy --scenario my_cell.toml --transport udp --duration 20
-  python -m deploy --controller-set stale_after_s=0.05 --out /tmp/run1
 
-Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
-path.png and each process's log; runs/latest points at the newest run.
-"""
+class Command(NamedTuple):
+    """One ``swerve`` subcommand.
+
+    Attributes:
+        module: The tool's module; ``python -m <module>`` runs the same.
+        summary: One line for ``swerve --help``.
+    """
+
+    module: str
+    summary: str
+
+
+COMMANDS: Final = {
+    "run": Command("deploy.run", "one scenario end to end (python -m deploy)"),
+    "compare": Command("deploy.compare", "every strategy on the comparison set"),
+    "cell": Command("deploy.cell", "several arms in one cell, one feed"),
+    "paper": Command("deploy.paper", "the paper's Table 2: ideal vs networked"),
+    "soak": Command("deploy.soak", "minutes beside a stall probe, a verdict"),
+    "faults": Command("deploy.faults", "runs under delay, jitter, loss, stalls"),
+    "faultproxy": Command("deploy.faultproxy", "a proxy adding those faults"),
+    "stallprobe": Command("deploy.stallprobe", "how late this machine wakes"),
+    "certs": Command("deploy.zenoh_secure", "certificates and zenoh TLS configs"),
+}
+"""The subcommands by name, in the order ``swerve --help`` lists them."""
+
+
+def help_text() -> str:
+    """What ``swerve --help`` prints: usage and one line per command."""
+    name_width = max(len(name) for name in COMMANDS)
+    module_width = max(len(c.module) for c in COMMANDS.values())
+    lines = [
+        "usage: swerve COMMAND [ARGS...]",
+        "",
+        "Run, compare, soak and fault-test the swerve processes on loopback.",
+        "",
+        "commands (each is also `python -m MODULE`):",
+        *(
+            f"  {name:<{name_width}}  {c.module:<{module_width}}  {c.summary}"
+            for name, c in COMMANDS.items()
+        ),
+        "",
+        "options:",
+        "  -h, --help  show this message and exit",
+        "  --version   show swerve's version and exit",
+        "",
+        "`swerve COMMAND --help` shows a command's own options.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _run(command: Command, argv: list[str]) -> int:
+    """The tool's exit code; argparse's ``SystemExit`` (``--help``, bad usage) too."""
+    entry: Callable[[list[str]], int] = importlib.import_module(command.module).main
+    try:
+        return entry(argv)
+    except SystemExit as exc:
+        if exc.code is None or isinstance(exc.code, int):
+            return exc.code or 0
+        sys.stderr.write(f"{exc.code}\n")
+        return 1
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run one scenario end to end; 0 when it ran and stopped cleanly."""
-    p = argparse.ArgumentParser(
-        prog="swerve",
-        description="Start the robot emulator (the scenario's robot: UR5e or "
-        "iiwa7), the obstacle feed and the avoidance controller on loopback for one "
-        "scenario, show a status line, and write the run's summary, per-cycle log "
-        "and plots.",
-        epilog=_EPILOG,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    p.add_argument("--scenario", default="case2", metavar="NAME|FILE")
-    p.add_argument("--mode", default="I", choices=["I", "II", "III"])
-    p.add_argument("--strategy", default="clik_repulsive")
-    p.add_argument("--transport", default="tcp", choices=["tcp", "udp"])
-    p.add_argument("--duration", type=float, help="controller run length [s]")
-    p.add_argument("--out", metavar="DIR", help="run directory (default runs/<stamp>)")
-    p.add_argument("--runs-root", default="runs", metavar="DIR")
-    p.add_argument("--no-plots", action="store_true")
-    p.add_argument("--config", metavar="FILE", help="deployment TOML for all three")
-    for proc in ("controller", "emulator", "feed"):
-        p.add_argument(
-            f"--{proc}-set",
-            action="append",
-            default=[],
-            metavar="KEY=VALUE",
-            help=f"--set for the {proc} (repeatable)",
+    """Dispatch ``swerve COMMAND [ARGS...]``; returns the command's exit code."""
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args:
+        sys.stderr.write(help_text())
+        return USAGE_ERROR
+    name, rest = args[0], args[1:]
+    if name in ("-h", "--help"):
+        sys.stdout.write(help_text())
+        return 0
+    if name == "--version":
+        sys.stdout.write(f"swerve {metadata.version('swerve')}\n")
+        return 0
+    command = COMMANDS.get(name)
+    if command is None:
+        sys.stderr.write(
+            f"swerve: unknown command {name!r}; choose from "
+            f"{', '.join(COMMANDS)} (swerve --help)\n"
         )
-    p.add_argument("--log-level", default="INFO")
-    args = p.parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
-
-    def sets(items: list[str]) -> tuple[str, ...]:
-        return tuple(x for item in items for x in ("--set", item))
-
-    shared = ("--config", args.config) if args.config else ()
-    options = RunOptions(
-        scenario=args.scenario,
-        mode=args.mode,
-        strategy=args.strategy,
-        transport=args.transport,
-        duration_s=args.duration,
-        out=args.out,
-        runs_root=args.runs_root,
-        controller_args=shared + sets(args.controller_set),
-        emulator_args=shared + sets(args.emulator_set),
-        feed_args=shared + sets(args.feed_set),
-        plots=not args.no_plots,
-    )
-    try:
-        summary = launch(options)
-    except (RuntimeError, ValueError, OSError) as exc:
-        logging.error("%s", exc)
-        return 1
-    keys = (
-        "scenario",
-        "mode",
-        "loop_hz_mean",
-        "latency_us",
-        "late_commands",
-        "deadline_misses",
-        "min_clearance_m",
-        "contacts",
-        "goal_reached",
-        "final_position_error_m",
-        "run_dir",
-    )
-    sys.stdout.write(json.dumps({k: summary.get(k) for k in keys}, indent=2) + "\n")
-    ok = all(
-        summary.get(f"{n}_exit_code") == 0 for n in ("controller", "feed", "emulator")
-    )
-    return 0 if ok else 1
+        return USAGE_ERROR
+    return _run(command, rest)

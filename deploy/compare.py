@@ -54,8 +54,10 @@ import numpy as np
 
 from deploy.cell import CellOptions, run_cell
 from deploy.launcher import RunOptions, launch
+from deploy.rundir import link_latest, stamped_dir
 from protocol.cell import load_cell
 from protocol.scenario import ScenarioError, load_scenario
+from protocol.stats import percentile
 
 __all__ = [
     "COMPARISON_SET",
@@ -164,16 +166,6 @@ def time_to_goal(
     return float(t[first])
 
 
-def _stats(values: np.ndarray[Any, Any]) -> dict[str, float | None]:
-    finite = values[np.isfinite(values)]
-    if not finite.size:
-        return {"p50": None, "p99": None}
-    return {
-        "p50": float(np.percentile(finite, 50)),
-        "p99": float(np.percentile(finite, 99)),
-    }
-
-
 def run_metrics(
     cycles: dict[str, np.ndarray[Any, Any]],
     summary: dict[str, Any],
@@ -235,7 +227,7 @@ def run_metrics(
     if ok.sum() >= 3:  # noqa: PLR2004 (three samples for a second difference)
         qdd = np.diff(qd, axis=0)[ok] / dt[ok, None]
         jerk = np.diff(qdd, axis=0) / dt[ok][1:, None]
-        out["peak_jerk"] = float(np.percentile(np.abs(jerk).max(axis=1), 99))
+        out["peak_jerk"] = percentile(np.abs(jerk).max(axis=1).tolist(), 99)
     else:
         out["peak_jerk"] = None
     return out
@@ -430,16 +422,6 @@ def write_plots(
     return written
 
 
-def _link_latest(run_dir: Path, root: Path) -> None:
-    latest = root / "latest"
-    try:
-        if latest.is_symlink() or latest.exists():
-            latest.unlink()
-        latest.symlink_to(run_dir.resolve(), target_is_directory=True)
-    except OSError as exc:
-        log.warning("could not update %s: %s", latest, exc)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the comparison; 0 when every run ran (whatever its outcome)."""
     p = argparse.ArgumentParser(
@@ -466,7 +448,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     scenarios = args.scenarios.split(",") if args.scenarios else list(COMPARISON_SET)
     strategies = args.strategies.split(",") if args.strategies else list_strategies()
     modes = args.modes.split(",")
-    out = Path(args.out or Path(args.runs_root) / time.strftime("%Y%m%d-%H%M%S"))
+    out = Path(args.out) if args.out else stamped_dir(args.runs_root)
     out.mkdir(parents=True, exist_ok=True)
     available = []
     skipped = []
@@ -540,7 +522,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if rows:
         write_plots(rows, out, args.margin)
     if args.out is None:
-        _link_latest(out, Path(args.runs_root))
+        link_latest(out, Path(args.runs_root))
     print(f"wrote {out / 'compare.md'}")  # noqa: T201
     return 0
 

@@ -34,6 +34,7 @@ import argparse
 import contextlib
 import json
 import logging
+import math
 import os
 import re
 import select
@@ -51,7 +52,9 @@ from typing import IO, Any, Final
 import numpy as np
 
 from deploy.launcher import RunOptions, launch
+from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.robots import get_description
+from protocol.stats import percentiles
 
 __all__ = [
     "EchoServer",
@@ -149,7 +152,7 @@ def _p(stats: Any, key: str) -> float | None:
 
 
 def _row(case: FaultCase, summary: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    proxy = _read_json(run_dir / "proxy_summary.json")
+    proxy = read_json(run_dir / "proxy_summary.json")
     directions = proxy.get("directions", {})
     row: dict[str, Any] = {
         "case": case.name,
@@ -203,14 +206,6 @@ def _row(case: FaultCase, summary: dict[str, Any], run_dir: Path) -> dict[str, A
         row[f"proxy_{d}_added_p99_us"] = _p(s.get("added_delay_us"), "p99")
         row[f"proxy_{d}_release_error_p99_us"] = _p(s.get("release_error_us"), "p99")
     return row
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        data: dict[str, Any] = json.loads(path.read_text())
-        return data
-    except (OSError, ValueError):
-        return {}
 
 
 def run_matrix(
@@ -596,14 +591,13 @@ def measure_overhead(
                 done += n
     finally:
         echo.close()
-    own = _read_json(summary_path).get("directions", {})
+    own = read_json(summary_path).get("directions", {})
     summary_path.unlink(missing_ok=True)
 
     def stats(x: list[float]) -> dict[str, float]:
-        a = np.array(x)
-        a = a[np.isfinite(a)]
-        p50, p99 = np.percentile(a, [50, 99])
-        return {"p50": round(float(p50), 1), "p99": round(float(p99), 1), "n": a.size}
+        answered = [v for v in x if math.isfinite(v)]
+        p50, p99 = percentiles(answered, (50, 99))
+        return {"p50": round(p50, 1), "p99": round(p99, 1), "n": len(answered)}
 
     d, p = stats(direct), stats(proxied)
     return {
@@ -674,7 +668,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
 
     root = Path("runs") / "faults"
-    out = Path(args.out) if args.out else root / time.strftime("%Y%m%d-%H%M%S")
+    out = Path(args.out) if args.out else stamped_dir(root)
     out.mkdir(parents=True, exist_ok=True)
     cases = [
         c
@@ -687,11 +681,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     write_table(rows, out / "faults.md", title)
     plot_matrix(rows, out / "faults.png", title)
     if not args.out:
-        latest = root / "latest"
-        with contextlib.suppress(OSError):
-            if latest.is_symlink() or latest.exists():
-                latest.unlink()
-            latest.symlink_to(out.resolve(), target_is_directory=True)
+        link_latest(out, root)
     print(f"wrote {out}/faults.json, faults.md, faults.png")  # noqa: T201
     safe = all(r.get("contacts") == 0 and r.get("robot_at_rest_at_exit") for r in rows)
     return 0 if safe else 1

@@ -34,9 +34,10 @@ from typing import IO, Any, Final
 import numpy as np
 
 from deploy.plots import plot_run
+from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.scenario import load_scenario
 
-__all__ = ["RunOptions", "RunProcesses", "launch"]
+__all__ = ["RunOptions", "RunProcesses", "emulator_command", "launch"]
 
 log = logging.getLogger(__name__)
 
@@ -228,18 +229,53 @@ class _StatusLine:
 def _run_dir(options: RunOptions, scenario_name: str) -> Path:
     if options.out:
         return Path(options.out)
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path(options.runs_root) / f"{stamp}-{scenario_name}-{options.mode}"
+    return stamped_dir(options.runs_root, f"-{scenario_name}-{options.mode}")
 
 
-def _link_latest(run_dir: Path, runs_root: Path) -> None:
-    latest = runs_root / "latest"
-    try:
-        if latest.is_symlink() or latest.exists():
-            latest.unlink()
-        latest.symlink_to(run_dir.resolve(), target_is_directory=True)
-    except OSError as exc:
-        log.warning("could not update %s: %s", latest, exc)
+def emulator_command(
+    *,
+    host: str,
+    scenario: str,
+    q0: Sequence[float],
+    summary: Path,
+    start_at_ns: int,
+) -> list[str]:
+    """The ``python -m`` arguments of an emulator for one scenario of a run.
+
+    The one emulator command line of every deploy tool (the launcher, the
+    cell): free ports on ``host`` (read back from its ``ready:`` line), the
+    scenario's initial joints, no status lines, its summary written on exit.
+    Callers append their own flags (e.g. ``--udp-port``, a cell's arm), then
+    the user's, so later flags win.
+
+    Args:
+        host: Loopback address to bind.
+        scenario: Scenario name or file.
+        q0: The scenario's initial joint positions [rad].
+        summary: Where the emulator writes its JSON summary.
+        start_at_ns: The run's shared start instant [ns, wall clock].
+    """
+    return [
+        "robot_emulator",
+        "--host",
+        host,
+        "--port",
+        "0",
+        "--dashboard-port",
+        "0",
+        "--script-port",
+        "0",
+        "--summary",
+        str(summary),
+        "--set",
+        "q0=" + ",".join(repr(x) for x in q0),
+        "--set",
+        "status_interval_s=0",
+        "--scenario",
+        scenario,
+        "--start-at-ns",
+        str(start_at_ns),
+    ]
 
 
 def launch(
@@ -261,42 +297,24 @@ def launch(
     feed_endpoint = f"tcp/{host}:{_free_port(host)}"
     status = _StatusLine(status_stream)
     scenario_arg = scenario.source_path or options.scenario
-    q0 = ",".join(repr(x) for x in scenario.q0)
-    emulator_args = [
-        "robot_emulator",
-        "--host",
-        host,
-        "--port",
-        "0",
-        "--dashboard-port",
-        "0",
-        "--script-port",
-        "0",
-        "--summary",
-        str(run_dir / "emulator_summary.json"),
-        "--set",
-        f"q0={q0}",
-        "--set",
-        "status_interval_s=0",
-    ]
-    if options.transport == "udp":
-        emulator_args += ["--udp-port", "0"]
     processes: list[_Process] = []
     summary: dict[str, Any] = {}
     try:
         # The start instant must be known before the emulator and feed start;
         # choose it after a trial start of nothing: processes import in ~1 s.
         start_at_ns = time.time_ns() + int(4e9)
+        emulator_args = emulator_command(
+            host=host,
+            scenario=scenario_arg,
+            q0=scenario.q0,
+            summary=run_dir / "emulator_summary.json",
+            start_at_ns=start_at_ns,
+        )
+        if options.transport == "udp":
+            emulator_args += ["--udp-port", "0"]
         emulator = _start(
             "emulator",
-            [
-                *emulator_args,
-                "--scenario",
-                scenario_arg,
-                "--start-at-ns",
-                str(start_at_ns),
-                *options.emulator_args,
-            ],
+            [*emulator_args, *options.emulator_args],
             run_dir / "emulator.log",
             None,
         )
@@ -421,23 +439,14 @@ def launch(
             title = f"{scenario.name}, {options.strategy} mode {options.mode}"
             plot_run(cycles, run_dir, title)
     if options.out is None:
-        _link_latest(run_dir, Path(options.runs_root))
+        link_latest(run_dir, Path(options.runs_root))
     return summary
-
-
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data: dict[str, Any] = json.load(fh)
-            return data
-    except (OSError, ValueError):
-        return {}
 
 
 def _merge(run_dir: Path) -> dict[str, Any]:
     """The controller's summary plus the emulator's robot-side and ground truth."""
-    out = _read_json(run_dir / "controller_summary.json")
-    emu = _read_json(run_dir / "emulator_summary.json")
+    out = read_json(run_dir / "controller_summary.json")
+    emu = read_json(run_dir / "emulator_summary.json")
     if emu:
         out["latency_us"] = emu.get("control_latency_us")
         out["late_commands"] = emu.get("late_commands")

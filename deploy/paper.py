@@ -22,6 +22,7 @@ import json
 import logging
 import subprocess
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
@@ -125,9 +126,11 @@ def _markdown(results: dict[str, dict[str, dict[str, Any]]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Run every case and mode; write table2.md and table2.json."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="python -m deploy.paper", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("--out", default="runs/paper", metavar="DIR")
     parser.add_argument("--cases", nargs="*", default=list(CASES))
     parser.add_argument("--modes", nargs="*", default=list(MODES))

@@ -30,15 +30,15 @@ import argparse
 import bisect
 import json
 import logging
-import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import FrameType
 from typing import Any, Final
+
+from deploy.signals import stop_on_signals
 
 __all__ = ["LATENESS_EDGES_US", "Probe", "Stall", "main", "run"]
 
@@ -158,19 +158,31 @@ def run(
     stop: threading.Event,
     *,
     duration_s: float | None = None,
+    monotonic_ns: Callable[[], int] = time.monotonic_ns,
+    wall_ns: Callable[[], int] = time.time_ns,
+    sleep: Callable[[float], None] = time.sleep,
 ) -> None:
-    """Sleep to absolute deadlines until ``stop`` is set (or ``duration_s`` passed)."""
+    """Sleep to absolute deadlines until ``stop`` is set (or ``duration_s`` passed).
+
+    Args:
+        probe: Accumulates the wake-ups.
+        stop: Ends the loop at the next wake-up.
+        duration_s: Stop after this long [s]; None = until ``stop``.
+        monotonic_ns: The schedule's clock [ns] (injected by unit tests).
+        wall_ns: The wall clock stamped on stalls [ns].
+        sleep: Sleeps for a duration [s].
+    """
     period = probe.period_ns
-    probe.started_wall_ns = time.time_ns()
-    probe.started_mono_ns = start = time.monotonic_ns()
+    probe.started_wall_ns = wall_ns()
+    probe.started_mono_ns = start = monotonic_ns()
     end = None if duration_s is None else start + int(duration_s * 1e9)
     deadline = start + period
     while not stop.is_set():
-        now = time.monotonic_ns()
+        now = monotonic_ns()
         if now < deadline:
-            time.sleep((deadline - now) / 1e9)
-            now = time.monotonic_ns()
-        stall = probe.record(now - deadline, time.time_ns(), now)
+            sleep((deadline - now) / 1e9)
+            now = monotonic_ns()
+        stall = probe.record(now - deadline, wall_ns(), now)
         if stall is not None:
             # Printed at once: the soak counts stalls live from these lines.
             sys.stderr.write(
@@ -208,19 +220,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         p.error("--period-us and --threshold-us must be > 0")
     probe = Probe(args.period_us * 1000, args.threshold_us * 1000)
     stop = threading.Event()
-
-    def _on_signal(signum: int, _frame: FrameType | None) -> None:
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, _on_signal)
-    log.info(
-        "ready: stall probe, period %d µs, threshold %d µs, writing %s",
-        args.period_us,
-        args.threshold_us,
-        args.out,
-    )
-    run(probe, stop, duration_s=args.duration)
+    with stop_on_signals(stop.set):
+        log.info(
+            "ready: stall probe, period %d µs, threshold %d µs, writing %s",
+            args.period_us,
+            args.threshold_us,
+            args.out,
+        )
+        run(probe, stop, duration_s=args.duration)
     result = probe.to_json(time.time_ns(), time.monotonic_ns())
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

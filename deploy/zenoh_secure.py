@@ -586,6 +586,9 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Generate; 0 written, 1 openssl missing or failed, 2 bad arguments."""
     args = _parser().parse_args(argv)
+    # Keys, and whatever openssl writes, readable by us only; the caller's
+    # umask comes back after (main may run inside another program).
+    umask = os.umask(0o077)
     try:
         result = generate(
             args.out_dir,
@@ -604,6 +607,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SecureConfigError as exc:
         sys.stderr.write(f"error: {exc}\n")
         return 2
+    finally:
+        os.umask(umask)
     lines = [f"wrote {result.out_dir}: feed on {result.endpoint}"]
     lines += [f"  {cn}: {path}" for cn, path in result.configs.items()]
     lines += [f"  {cn}: certificate only, no rights" for cn in args.extra_cn]
@@ -612,5 +617,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    os.umask(0o077)  # keys, and whatever openssl writes, readable by us only
     raise SystemExit(main())

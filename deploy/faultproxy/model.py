@@ -2,7 +2,7 @@
 
 No sockets and no clock reads: :class:`DirectionModel` is given each arrival
 time and a seeded :class:`random.Random`, and answers with a release time or a
-drop. :mod:`deploy.faultproxy` does the I/O and keeps the clock.
+drop. :mod:`deploy.faultproxy.engine` does the I/O and keeps the clock.
 
 Semantics (one model per direction of one connection or UDP session; all times
 are integers in nanoseconds from the proxy's origin, settings in ms, s, or a

@@ -8,7 +8,7 @@ import statistics
 
 import pytest
 
-from deploy.faultmodel import (
+from deploy.faultproxy.model import (
     Decision,
     DirectionModel,
     FaultSettings,

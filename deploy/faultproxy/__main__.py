@@ -1,0 +1,5 @@
+"""``python -m deploy.faultproxy``."""
+
+from deploy.faultproxy.cli import main
+
+raise SystemExit(main())

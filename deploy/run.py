@@ -1,0 +1,102 @@
+"""``python -m deploy`` (``swerve run``): the three processes on one scenario."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+
+from deploy.launcher import RunOptions, launch
+
+__all__ = ["main"]
+
+_EPILOG = """\
+examples:
+  python -m deploy                                  # case 2, mode I: the main job
+  python -m deploy --scenario case3 --mode III
+  python -m deploy --scenario my_cell.toml --transport udp --duration 20
+  python -m deploy --controller-set stale_after_s=0.05 --out /tmp/run1
+
+Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
+path.png and each process's log; runs/latest points at the newest run.
+"""
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one scenario end to end; 0 when it ran and stopped cleanly."""
+    p = argparse.ArgumentParser(
+        prog="python -m deploy",
+        description="Start the robot emulator (the scenario's robot: UR5e or "
+        "iiwa7), the obstacle feed and the avoidance controller on loopback for one "
+        "scenario, show a status line, and write the run's summary, per-cycle log "
+        "and plots.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--scenario", default="case2", metavar="NAME|FILE")
+    p.add_argument("--mode", default="I", choices=["I", "II", "III"])
+    p.add_argument("--strategy", default="clik_repulsive")
+    p.add_argument("--transport", default="tcp", choices=["tcp", "udp"])
+    p.add_argument("--duration", type=float, help="controller run length [s]")
+    p.add_argument("--out", metavar="DIR", help="run directory (default runs/<stamp>)")
+    p.add_argument("--runs-root", default="runs", metavar="DIR")
+    p.add_argument("--no-plots", action="store_true")
+    p.add_argument("--config", metavar="FILE", help="deployment TOML for all three")
+    for proc in ("controller", "emulator", "feed"):
+        p.add_argument(
+            f"--{proc}-set",
+            action="append",
+            default=[],
+            metavar="KEY=VALUE",
+            help=f"--set for the {proc} (repeatable)",
+        )
+    p.add_argument("--log-level", default="INFO")
+    args = p.parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
+
+    def sets(items: list[str]) -> tuple[str, ...]:
+        return tuple(x for item in items for x in ("--set", item))
+
+    shared = ("--config", args.config) if args.config else ()
+    options = RunOptions(
+        scenario=args.scenario,
+        mode=args.mode,
+        strategy=args.strategy,
+        transport=args.transport,
+        duration_s=args.duration,
+        out=args.out,
+        runs_root=args.runs_root,
+        controller_args=shared + sets(args.controller_set),
+        emulator_args=shared + sets(args.emulator_set),
+        feed_args=shared + sets(args.feed_set),
+        plots=not args.no_plots,
+    )
+    try:
+        summary = launch(options)
+    except (RuntimeError, ValueError, OSError) as exc:
+        logging.error("%s", exc)
+        return 1
+    keys = (
+        "scenario",
+        "mode",
+        "loop_hz_mean",
+        "latency_us",
+        "late_commands",
+        "deadline_misses",
+        "min_clearance_m",
+        "contacts",
+        "goal_reached",
+        "final_position_error_m",
+        "run_dir",
+    )
+    sys.stdout.write(json.dumps({k: summary.get(k) for k in keys}, indent=2) + "\n")
+    ok = all(
+        summary.get(f"{n}_exit_code") == 0 for n in ("controller", "feed", "emulator")
+    )
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
