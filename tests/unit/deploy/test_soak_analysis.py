@@ -1,27 +1,20 @@
-"""The soak's analysis: histograms, misses, attribution to stalls, the verdict."""
+"""The soak's analysis: histograms, misses, their attribution to stalls or CPUs."""
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import pytest
 
-from deploy import soak
-from deploy.soak import (
-    RSS_GROWTH_LIMIT_KIB,
-    Sampler,
+from deploy.soak.analysis import (
     analyse,
     attribute,
     cycle_instants_ns,
     histogram,
     miss_mask,
-    verdict,
+    runqueue_wait_in,
 )
 
 MS = 1e6  # ns
@@ -159,162 +152,16 @@ def test_analyse_splits_misses_between_us_and_the_machine() -> None:
     assert a["histograms"]["period_us"]["n"] == n - 1  # row 0 has no period
 
 
-# ---------------------------------------------------------------- verdict
-def _good() -> dict[str, Any]:
-    return {
-        "cycles": 1000,
-        "lost_commands": 0,
-        "reordered_commands": 0,
-        "contacts": 0,
-        "processes": {
-            "controller": {"fd_growth": 0, "rss_growth_kib": 100},
-            "emulator": {"fd_growth": -1, "rss_growth_kib": 5000},
-        },
-        "exit_codes": {"controller": 0, "feed": 0, "emulator": 0, "probe": 0},
-        "interrupted": False,
-        "stale_cycles": 10,  # 1 %: allowed
-    }
-
-
-def test_verdict_passes_a_clean_soak() -> None:
-    assert verdict(_good()) == (True, [])
-
-
-@pytest.mark.parametrize(
-    ("change", "reason"),
-    [
-        ({"lost_commands": 2}, "lost_commands = 2"),
-        ({"reordered_commands": 1}, "reordered_commands = 1"),
-        ({"lost_commands": None}, "lost_commands not reported"),
-        ({"contacts": 1}, "contacts = 1"),
-        ({"cycles": 0}, "no control cycles"),
-        ({"interrupted": True}, "interrupted"),
-        ({"stale_cycles": 11}, "obstacle data stale in 11 of 1000"),
-        ({"exit_codes": {"feed": -9}}, "feed exited with -9"),
-        ({"processes": {"feed": {"fd_growth": 1}}}, "feed: open fds grew by 1"),
-        ({"processes": {"feed": {"fd_growth": None}}}, "feed: fds not sampled"),
-        (
-            {
-                "processes": {
-                    "feed": {"fd_growth": 0, "rss_growth_kib": RSS_GROWTH_LIMIT_KIB + 1}
-                }
-            },
-            "feed: RSS grew",
-        ),
-    ],
-)
-def test_verdict_fails_with_a_reason(change: dict[str, Any], reason: str) -> None:
-    ok, reasons = verdict({**_good(), **change})
-    assert not ok
-    assert any(r.startswith(reason) for r in reasons), reasons
-
-
-# ---------------------------------------------------------------- sampling
-def test_rss_and_fds_of_a_live_and_a_dead_process() -> None:
-    rss = soak.read_rss_kib(os.getpid())
-    fds = soak.count_fds(os.getpid())
-    assert rss is not None and rss > 1000
-    assert fds is not None and fds >= 3
-    dead = subprocess.Popen([sys.executable, "-c", "pass"])
-    dead.wait()
-    assert soak.read_rss_kib(dead.pid) is None
-    assert soak.count_fds(dead.pid) is None
-
-
-def test_processes_summary_growth_slope_and_early_end() -> None:
-    def row(label: str, t: float, rss: int, fds: int) -> dict[str, Any]:
-        return {"label": label, "t_s": t, "x": {"rss_kib": rss, "fds": fds}}
-
-    samples = [row("launch", -1, 10, 1), row("start", 0, 1000, 5),
-               row("sample", 60, 1100, 5), row("end", 120, 1200, 6)]  # fmt: skip
-    p = soak._processes(samples)["x"]
-    assert p["rss_kib_launch"] == 10
-    assert (p["rss_kib_start"], p["rss_kib_end"], p["rss_growth_kib"]) == (
-        1000,
-        1200,
-        200,
-    )
-    assert p["rss_slope_kib_per_min"] == pytest.approx(100.0)
-    assert (p["fds_start"], p["fds_end"], p["fd_growth"]) == (5, 6, 1)
-    # No end sample (the controller ended early): the last sample stands in.
-    early = soak._processes(samples[:3])["x"]
-    assert early["rss_kib_end"] == 1100
-    assert early["rss_slope_kib_per_min"] is None
-
-
-def test_sampler_samples_start_periodically_and_end_until_the_controller_exits() -> (
-    None
-):
-    start_at = time.time_ns() + int(0.3e9)
-    controller = subprocess.Popen(
-        [sys.executable, "-c", "import time; time.sleep(2.0)",
-         "--start-at-ns", str(start_at)],
-        text=True,
-    )  # fmt: skip
-    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(5)"])
-    try:
-        sampler = Sampler(duration_s=1.5, interval_s=0.25, warmup_s=0.1,
-                          extra={"other": other.pid})  # fmt: skip
-        sampler({"controller": controller})  # type: ignore[arg-type]
-    finally:
-        other.kill()
-        other.wait()
-    assert controller.poll() == 0, "the sampler waits for the controller to exit"
-    labels = [s["label"] for s in sampler.samples]
-    assert labels[0] == "launch"
-    assert labels[1] == "start"
-    assert labels[-1] == "end"
-    assert labels.count("sample") >= 1
-    end = sampler.samples[-1]
-    assert end["t_s"] == pytest.approx(0.5, abs=0.3)  # duration - 1 s
-    for s in sampler.samples:
-        assert s["controller"]["rss_kib"] > 0
-        assert s["other"]["fds"] >= 3
-    assert sampler.start_at_ns == start_at
-    assert (
-        abs(sampler.wall_minus_mono_ns - (time.time_ns() - time.monotonic_ns())) < 1e7
-    )
-
-
-def test_sampler_needs_the_start_instant() -> None:
-    proc = subprocess.Popen([sys.executable, "-c", "pass"])
-    proc.wait()
-    with pytest.raises(RuntimeError, match="start-at-ns"):
-        Sampler(1.0, 1.0, 0.1, {})({"controller": proc})  # type: ignore[arg-type]
-
-
-def test_schedstat_and_cpu_pressure_readers() -> None:
-    sched = soak.read_schedstat(os.getpid())
-    assert sched is not None
-    assert sched[0] > 0 and sched[1] >= 0
-    pressure = soak.read_cpu_pressure_us()
-    assert pressure is None or pressure >= 0
-    assert soak.read_schedstat(2**22 + 12345) is None
-
-
-def test_machine_contention_between_start_and_end() -> None:
-    samples = [
-        {"label": "launch", "t_s": -1.0, "cpu_pressure_some_us": 0, "loadavg_1min": 3},
-        {"label": "start", "t_s": 0.0, "cpu_pressure_some_us": 1_000_000,
-         "loadavg_1min": 1.0},
-        {"label": "end", "t_s": 10.0, "cpu_pressure_some_us": 3_500_000,
-         "loadavg_1min": 2.0},
-    ]  # fmt: skip
-    m = soak._machine(samples)
-    assert m["cpu_pressure_some_pct"] == pytest.approx(25.0)
-    assert m["loadavg_1min_max"] == 3
-    assert soak._machine(samples[:2])["cpu_pressure_some_pct"] is None
-
-
+# ---------------------------------------------------------------- run-queue wait
 def test_runqueue_wait_within_intervals_from_change_only_samples() -> None:
     mono = np.array([10.0, 20.0, 30.0]) * MS
     wait = np.array([1.0, 4.0, 4.5]) * MS  # cumulative, changes only
     starts = np.array([0.0, 15.0, 25.0, 31.0, 5.0]) * MS
     ends = np.array([5.0, 25.0, 35.0, 40.0, 10.0]) * MS
-    got = soak.runqueue_wait_in(starts, ends, mono, wait) / MS
+    got = runqueue_wait_in(starts, ends, mono, wait) / MS
     assert got.tolist() == pytest.approx([0.0, 3.0, 0.5, 0.0, 0.0])
     empty = np.array([], dtype=np.float64)
-    assert soak.runqueue_wait_in(starts, ends, empty, empty).tolist() == [0.0] * 5
+    assert runqueue_wait_in(starts, ends, empty, empty).tolist() == [0.0] * 5
 
 
 def test_analyse_counts_cpu_contention_apart_from_ours() -> None:
@@ -334,25 +181,3 @@ def test_analyse_counts_cpu_contention_apart_from_ours() -> None:
     assert m["during_machine_stalls"] == 0
     assert m["ours_list"][0]["t_s"] == pytest.approx(0.2)
     assert m["ours_list"][0]["runqueue_wait_us"] == 0.0
-
-
-def test_wait_sampler_records_changes_of_a_live_process() -> None:
-    busy = subprocess.Popen(
-        [sys.executable, "-c", "import time\nwhile True: time.sleep(0.0005)"]
-    )
-    try:
-        sampler = soak._WaitSampler(busy.pid)
-        sampler.start()
-        time.sleep(0.5)
-    finally:
-        sampler.halt.set()
-        sampler.join(2.0)
-        busy.kill()
-        busy.wait()
-    mono, wait = sampler.arrays()
-    assert mono.size >= 1
-    assert np.all(np.diff(mono) > 0)
-    assert np.all(np.diff(wait) > 0)  # kept only when it changed
-    gone = soak._WaitSampler(busy.pid)
-    gone.run()  # returns at once for a dead process
-    assert gone.arrays()[0].size == 0

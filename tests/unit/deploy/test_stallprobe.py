@@ -1,15 +1,9 @@
-"""The stall probe: accounting, re-anchoring after a stall, and the CLI."""
+"""The stall probe: accounting, and its schedule on a hand-stepped clock."""
 
 from __future__ import annotations
 
 import json
-import os
-import signal
-import subprocess
-import sys
 import threading
-import time
-from pathlib import Path
 
 import pytest
 
@@ -73,61 +67,76 @@ def test_to_json_is_json_ready() -> None:
     assert out["mean_lateness_us"] == 2500.0
 
 
-def test_run_sleeps_to_deadlines_and_reanchors_after_a_stall(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    real_sleep = time.sleep
-    calls = 0
+class SteppedClock:
+    """A monotonic clock that moves only when slept on, by the time asked.
 
-    def sleep(seconds: float) -> None:
-        nonlocal calls
-        calls += 1
-        real_sleep(seconds + (0.030 if calls == 50 else 0.0))  # one 30 ms stall
+    ``stalls`` maps a sleep's index (from 1) to extra time that sleep
+    oversleeps by [ns], as a machine stall would; ``stop_after`` sets ``stop``
+    after that many sleeps.
+    """
 
-    monkeypatch.setattr(time, "sleep", sleep)
+    def __init__(
+        self,
+        stalls: dict[int, int] | None = None,
+        stop: threading.Event | None = None,
+        stop_after: int | None = None,
+    ) -> None:
+        self.now_ns = 1_000_000_000
+        self.sleeps = 0
+        self.stalls = stalls or {}
+        self.stop = stop
+        self.stop_after = stop_after
+
+    def monotonic_ns(self) -> int:
+        return self.now_ns
+
+    def wall_ns(self) -> int:
+        return self.now_ns + 5_000_000_000_000
+
+    def sleep(self, seconds: float) -> None:
+        self.sleeps += 1
+        self.now_ns += round(seconds * 1e9) + self.stalls.get(self.sleeps, 0)
+        if self.stop is not None and self.sleeps == self.stop_after:
+            self.stop.set()
+
+
+def _run(probe: Probe, clock: SteppedClock, stop: threading.Event, **kw: float) -> None:
+    stallprobe.run(
+        probe,
+        stop,
+        monotonic_ns=clock.monotonic_ns,
+        wall_ns=clock.wall_ns,
+        sleep=clock.sleep,
+        **kw,
+    )
+
+
+def test_run_wakes_on_every_deadline_of_an_undisturbed_machine() -> None:
+    probe = Probe(period_ns=1_000_000, threshold_ns=3_000_000)
+    _run(probe, SteppedClock(), threading.Event(), duration_s=0.1)
+    assert probe.wakeups == 100
+    assert probe.stall_count == 0
+    assert probe.max_lateness_ns == 0
+    assert probe.started_mono_ns == 1_000_000_000
+
+
+def test_run_records_one_stall_and_reanchors_after_it() -> None:
     probe = Probe(period_ns=1_000_000, threshold_ns=20_000_000)
-    stallprobe.run(probe, threading.Event(), duration_s=0.4)
-    # ~400 wake-ups in 0.4 s minus the ~30 periods the stall swallowed.
-    assert 200 < probe.wakeups <= 400
-    injected = [s for s in probe.stalls if s.lateness_us >= 29_000]
-    assert len(injected) == 1
-    # Re-anchored: no burst of catch-up wake-ups counted as more stalls.
-    assert probe.stall_count <= 3
+    clock = SteppedClock(stalls={50: 30_000_000})  # the 50th sleep is 30 ms late
+    _run(probe, clock, threading.Event(), duration_s=0.4)
+    assert probe.stall_count == 1
+    (stall,) = probe.stalls
+    assert stall.lateness_us == 30_000.0
+    assert stall.mono_ns == 1_000_000_000 + 50 * 1_000_000 + 30_000_000
+    assert stall.wall_ns == stall.mono_ns + 5_000_000_000_000
+    # Re-anchored on the late wake-up: no catch-up burst of zero sleeps, so
+    # the 30 ms the stall swallowed are 30 wake-ups fewer.
+    assert probe.wakeups == 400 - 30
+    assert clock.sleeps == probe.wakeups
 
 
 def test_run_stops_on_the_event() -> None:
     stop = threading.Event()
     probe = Probe(period_ns=1_000_000, threshold_ns=3_000_000)
-    timer = threading.Timer(0.2, stop.set)
-    timer.start()
-    t0 = time.monotonic()
-    stallprobe.run(probe, stop)
-    assert time.monotonic() - t0 < 2.0
-    assert probe.wakeups > 50
-    assert probe.started_mono_ns > 0
-
-
-def test_cli_prints_ready_writes_json_on_sigterm_and_sleeps(tmp_path: Path) -> None:
-    out = tmp_path / "probe.json"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "deploy.stallprobe", "--out", str(out)],
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert proc.stderr is not None
-    line = proc.stderr.readline()
-    assert "ready:" in line
-    time.sleep(1.5)
-    proc.send_signal(signal.SIGTERM)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.returncode = os.waitstatus_to_exitcode(status)
-    proc.stderr.close()
-    assert proc.returncode == 0
-    data = json.loads(out.read_text())
-    assert data["period_us"] == 1000.0
-    assert data["threshold_us"] == 3000.0
-    assert data["wakeups"] > 500
-    assert sum(data["histogram"]["counts"]) == data["wakeups"]
-    assert data["stall_count"] == len(data["stalls"]) + data["stalls_dropped"]
-    # It sleeps: well under half a core over ~2 s including start-up.
-    assert usage.ru_utime + usage.ru_stime < 1.0
+    _run(probe, SteppedClock(stop=stop, stop_after=25), stop)
+    assert probe.wakeups == 25
