@@ -17,9 +17,8 @@ the round trip grows by twice the delay. Stall times count from the proxy's
 start, which is ~2-3 s before the scenario's (the launcher's start margin), so
 the 300 ms stall at 5 s falls ~2 s into case 2's 5 s path.
 
-``--overhead`` instead measures the proxy's own added latency with every fault
-off: a 500 Hz ping of 100 B against a loopback echo server, direct and through
-the proxy, interleaved in blocks (:func:`measure_overhead`).
+The proxy's own added latency (every fault off) is a benchmark:
+``python tests/bench/bench_faultproxy.py``.
 
 Each row also gives the largest joint speed and acceleration measured from
 ``cycles.npz`` (consecutive states, robot clock) against the UR5e limits, the
@@ -31,20 +30,13 @@ stalled; added delay and release error p99).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import logging
-import math
 import os
 import re
-import select
-import socket
-import subprocess
 import sys
-import tempfile
-import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Final
@@ -54,17 +46,13 @@ import numpy as np
 from deploy.launcher import RunOptions, launch
 from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.robots import get_description
-from protocol.stats import percentiles
 
 __all__ = [
-    "EchoServer",
     "FaultCase",
     "default_cases",
     "main",
-    "measure_overhead",
     "motion_limits",
     "run_matrix",
-    "start_proxy",
 ]
 
 log = logging.getLogger(__name__)
@@ -72,7 +60,6 @@ log = logging.getLogger(__name__)
 STALL_AT_S: Final = 5.0
 """When the one long stall starts [s after the proxy is ready]."""
 UR5E: Final = get_description("ur5e")
-_READY: Final = re.compile(r"listening on (?P<host>[\d.]+):(?P<port>\d+)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -408,223 +395,12 @@ def plot_matrix(rows: Sequence[dict[str, Any]], path: Path, title: str) -> Path:
     return path
 
 
-# ------------------------------------------------------------------ overhead
-@contextlib.contextmanager
-def start_proxy(
-    target: tuple[str, int],
-    transport: str,
-    args: Sequence[str] = (),
-    *,
-    log_path: Path | None = None,
-) -> Iterator[tuple[subprocess.Popen[str], tuple[str, int]]]:
-    """Run ``python -m deploy.faultproxy`` on a free port; yields (process, address).
-
-    Its stderr goes to ``log_path`` (default: a temporary file, removed after).
-    Stops it with SIGTERM on exit and waits for it.
-
-    Raises:
-        RuntimeError: it exited or did not log ``ready:`` within 15 s.
-    """
-    temporary = log_path is None
-    if log_path is None:
-        fd, name = tempfile.mkstemp(prefix="faultproxy-", suffix=".log")
-        os.close(fd)
-        log_path = Path(name)
-    with open(log_path, "w") as stderr:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "deploy.faultproxy",
-                "--listen",
-                "127.0.0.1:0",
-                "--target",
-                f"{target[0]}:{target[1]}",
-                "--transport",
-                transport,
-                *args,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=stderr,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-    try:
-        yield proc, _wait_ready(proc, log_path)
-    finally:
-        if proc.poll() is None:
-            proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        if temporary:
-            log_path.unlink(missing_ok=True)
-
-
-def _wait_ready(proc: subprocess.Popen[str], log_path: Path) -> tuple[str, int]:
-    deadline = time.monotonic() + 15.0
-    text = ""
-    while time.monotonic() < deadline:
-        text = log_path.read_text()
-        for line in text.splitlines():
-            if "ready:" in line and (m := _READY.search(line)):
-                return m.group("host"), int(m.group("port"))
-        if proc.poll() is not None:
-            break
-        time.sleep(0.02)
-    raise RuntimeError(f"the fault proxy did not start:\n{text[-2000:]}")
-
-
-class EchoServer:
-    """A loopback echo server (TCP or UDP) on a thread, for measurements."""
-
-    def __init__(self, transport: str) -> None:
-        kind = socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM
-        self.transport = transport
-        self.sock = socket.socket(socket.AF_INET, kind)
-        self.sock.bind(("127.0.0.1", 0))
-        if kind == socket.SOCK_STREAM:
-            self.sock.listen(4)
-        self.address: tuple[str, int] = self.sock.getsockname()
-        self.stop = threading.Event()
-        self.thread = threading.Thread(target=self._serve, daemon=True)
-        self.thread.start()
-
-    def _serve(self) -> None:
-        conns: list[socket.socket] = []
-        listener = self.sock
-        while not self.stop.is_set():
-            ready, _, _ = select.select([listener, *conns], [], [], 0.1)
-            for s in ready:
-                try:
-                    if s is listener and self.transport == "tcp":
-                        c, _ = listener.accept()
-                        c.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                        conns.append(c)
-                    elif s is listener:
-                        data, addr = listener.recvfrom(65536)
-                        listener.sendto(data, addr)
-                    else:
-                        data = s.recv(65536)
-                        if data:
-                            s.sendall(data)
-                        else:
-                            conns.remove(s)
-                            s.close()
-                except OSError:
-                    if s in conns:
-                        conns.remove(s)
-                        s.close()
-        for c in conns:
-            c.close()
-
-    def close(self) -> None:
-        """Stop the thread and close the socket."""
-        self.stop.set()
-        self.thread.join(2.0)
-        self.sock.close()
-
-
-def _ping(
-    address: tuple[str, int], transport: str, count: int, rate_hz: float
-) -> list[float]:
-    """Round trips [µs] of ``count`` 100-byte pings at ``rate_hz`` (lost: nan)."""
-    kind = socket.SOCK_DGRAM if transport == "udp" else socket.SOCK_STREAM
-    rtts: list[float] = []
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.settimeout(1.0)
-        s.connect(address)
-        if kind == socket.SOCK_STREAM:
-            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        period = round(1e9 / rate_hz)
-        next_ns = time.monotonic_ns()
-        for i in range(count):
-            payload = i.to_bytes(4, "big") + bytes(96)
-            t0 = time.monotonic_ns()
-            s.sendall(payload)
-            got = b""
-            try:
-                while len(got) < len(payload):
-                    chunk = s.recv(65536)
-                    if not chunk:
-                        break
-                    got += chunk
-                rtts.append((time.monotonic_ns() - t0) / 1e3)
-            except TimeoutError:
-                rtts.append(float("nan"))
-            next_ns += period
-            time.sleep(max(0, next_ns - time.monotonic_ns()) / 1e9)
-    return rtts
-
-
-def measure_overhead(
-    transport: str = "tcp",
-    *,
-    count: int = 2500,
-    rate_hz: float = 500.0,
-    block: int = 250,
-    proxy_args: Sequence[str] = (),
-) -> dict[str, Any]:
-    """The proxy's added round trip with the given flags (default: no faults).
-
-    Pings an echo server at ``rate_hz`` directly and through the proxy in
-    alternating blocks of ``block`` (so both see the same machine), and
-    returns p50/p99 of each [µs] and of the difference of the medians.
-    A round trip crosses the proxy twice (once each way).
-    """
-    echo = EchoServer(transport)
-    direct: list[float] = []
-    proxied: list[float] = []
-    fd, name = tempfile.mkstemp(prefix="faultproxy-", suffix=".json")
-    os.close(fd)
-    summary_path = Path(name)
-    args = (*proxy_args, "--summary", str(summary_path))
-    try:
-        with start_proxy(echo.address, transport, args) as (_proc, address):
-            done = 0
-            while done < count:
-                n = min(block, count - done)
-                direct += _ping(echo.address, transport, n, rate_hz)
-                proxied += _ping(address, transport, n, rate_hz)
-                done += n
-    finally:
-        echo.close()
-    own = read_json(summary_path).get("directions", {})
-    summary_path.unlink(missing_ok=True)
-
-    def stats(x: list[float]) -> dict[str, float]:
-        answered = [v for v in x if math.isfinite(v)]
-        p50, p99 = percentiles(answered, (50, 99))
-        return {"p50": round(p50, 1), "p99": round(p99, 1), "n": len(answered)}
-
-    d, p = stats(direct), stats(proxied)
-    return {
-        "transport": transport,
-        "pings": count,
-        "rate_hz": rate_hz,
-        "proxy_args": list(proxy_args),
-        "direct_rtt_us": d,
-        "proxied_rtt_us": p,
-        "added_rtt_p50_us": round(p["p50"] - d["p50"], 1),
-        "added_rtt_p99_us": round(p["p99"] - d["p99"], 1),
-        "proxy_added_us": {k: v.get("added_delay_us") for k, v in own.items()},
-        "proxy_release_error_us": {
-            k: v.get("release_error_us") for k, v in own.items()
-        },
-        "load_avg_1min": round(os.getloadavg()[0], 2),
-    }
-
-
 # ------------------------------------------------------------------ CLI
 _EPILOG = """\
 examples:
   python -m deploy.faults                        # case 2, TCP rows + UDP loss rows
   python -m deploy.faults --transport udp        # every row over UDP
   python -m deploy.faults --only delay --only stall
-  python -m deploy.faults --overhead             # the proxy's own latency, faults off
-  python -m deploy.faults --overhead --transport udp
 
 Writes runs/faults/<stamp>/faults.json, faults.md and faults.png (runs/faults/latest
 points at the newest); each run's directory keeps its logs, cycles.npz and
@@ -633,7 +409,7 @@ proxy_summary.json. A run takes ~12 s; the default matrix ~2 min.
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the fault matrix (or ``--overhead``); 0 when every run was safe."""
+    """Run the fault matrix; 0 when every run was safe."""
     p = argparse.ArgumentParser(
         prog="python -m deploy.faults",
         description="Run a scenario under a matrix of network faults between "
@@ -652,20 +428,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="TEXT",
         help="run only cases whose name contains TEXT (repeatable)",
     )
-    p.add_argument(
-        "--overhead",
-        action="store_true",
-        help="measure the proxy's own latency (faults off) and exit",
-    )
-    p.add_argument("--pings", type=int, default=2500, help="for --overhead")
     p.add_argument("--log-level", default="WARNING")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
-
-    if args.overhead:
-        result = measure_overhead(args.transport, count=args.pings)
-        print(json.dumps(result, indent=2))  # noqa: T201
-        return 0
 
     root = Path("runs") / "faults"
     out = Path(args.out) if args.out else stamped_dir(root)

@@ -24,10 +24,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from deploy.faults import EchoServer, start_proxy
 from deploy.launcher import RunOptions, launch
 from protocol import command_channel as cc
 from protocol.robots import get_description
+from tests.support.faultproxy import EchoServer, start_proxy
 
 pytestmark = pytest.mark.timeout(90)
 

@@ -150,7 +150,9 @@ def test_refuses_to_overwrite_unless_forced(tmp_path: Path) -> None:
     assert (tmp_path / "ca.key").exists()
 
 
-def test_main_exit_codes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_main_writes_then_refuses_to_overwrite_with_exit_codes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert zenoh_secure.main([str(tmp_path), "--port", "7600", "--reader", "r1"]) == 0
     out = capsys.readouterr().out
     assert "feed on tls/127.0.0.1:7600" in out

@@ -175,7 +175,7 @@ def test_invalid_settings_are_refused(kwargs: dict[str, object]) -> None:
         FaultSettings(**kwargs)  # type: ignore[arg-type]
 
 
-def test_describe() -> None:
+def test_settings_describe_themselves_in_one_line() -> None:
     text = FaultSettings(
         delay_ms=2, jitter_ms=1, loss=0.01, stall_ms=50, stall_every_s=2
     ).describe()

@@ -29,8 +29,12 @@ def test_rss_fds_and_schedstat_of_this_process() -> None:
     assert rss is not None and rss > 1000  # an interpreter with numpy: > 1 MiB
     assert fds is not None and fds >= 3  # stdin, stdout, stderr
     assert sched is not None
-    cpu_ns, wait_ns = sched
-    assert cpu_ns > 0 and wait_ns >= 0
+    sum(range(2_000_000))  # tens of ms of CPU: several scheduler ticks
+    later = read_schedstat(os.getpid())
+    assert later is not None
+    assert sched[0] > 0
+    assert later[0] > sched[0]  # cumulative CPU time of this thread
+    assert later[1] >= sched[1]  # cumulative run-queue wait
 
 
 def test_readers_answer_none_for_a_process_that_is_gone() -> None:
