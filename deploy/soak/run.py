@@ -21,7 +21,7 @@ from typing import IO, Any, Final
 import numpy as np
 
 from deploy.launcher import RunOptions, launch
-from deploy.rundir import link_latest, stamped_dir
+from deploy.rundir import link_latest, read_json, stamped_dir
 from deploy.soak.analysis import (
     CONTENTION_MS,
     DEADLINE_US,
@@ -108,12 +108,7 @@ class ProbeProcess:
             self.proc.kill()
             self.proc.wait(5.0)
         self._thread.join(5.0)
-        try:
-            with open(self.out_json, encoding="utf-8") as fh:
-                data: dict[str, Any] = json.load(fh)
-                return data
-        except (OSError, ValueError):
-            return {}
+        return read_json(self.out_json)
 
 
 class _StatusTee(io.StringIO):
