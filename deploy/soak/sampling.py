@@ -25,6 +25,7 @@ from deploy.launcher import RunProcesses
 from deploy.soak.analysis import FloatArray
 
 __all__ = [
+    "CPU_PRESSURE_PATH",
     "RunqueueSampler",
     "Sampler",
     "count_fds",
