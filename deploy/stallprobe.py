@@ -228,14 +228,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.out,
         )
         run(probe, stop, duration_s=args.duration)
-    result = probe.to_json(time.time_ns(), time.monotonic_ns())
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with open(tmp, "w", encoding="utf-8") as fh:
-        json.dump(result, fh, indent=1)
-        fh.write("\n")
-    tmp.replace(out)  # whole file or none: the soak may read it at once
+        # Still under the handlers: a second signal cannot cut the write short.
+        result = probe.to_json(time.time_ns(), time.monotonic_ns())
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        with open(tmp, "w", encoding="utf-8") as fh:
+            json.dump(result, fh, indent=1)
+            fh.write("\n")
+        tmp.replace(out)  # whole file or none: the soak may read it at once
     log.info(
         "stopped: %d wake-ups, %d stalls, max lateness %.3f ms",
         probe.wakeups,

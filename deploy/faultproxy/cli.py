@@ -283,31 +283,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         settings["up"].describe(),
         settings["down"].describe(),
     )
-    try:
-        with stop_on_signals(proxy.request_stop):
+    # Under the handlers until the summary is written: a second signal only
+    # asks again to stop, it cannot cut the summary short.
+    with stop_on_signals(proxy.request_stop):
+        try:
             proxy.serve_forever()
-    finally:
-        proxy.close()
-        summary = proxy.summary()
-        for d in DIRECTIONS:
-            s = summary["directions"][d]
-            delay = s["added_delay_us"] or {}
-            log.info(
-                "%s: %d forwarded (%d B), %d dropped, %d retransmitted, %d delayed, "
-                "%d stalled in %d stalls, added delay p50 %s / p99 %s µs",
-                d,
-                s["forwarded"],
-                s["bytes"],
-                s["dropped"],
-                s["retransmitted"],
-                s["delayed"],
-                s["stalled"],
-                s["stalls"],
-                delay.get("p50", "-"),
-                delay.get("p99", "-"),
-            )
-        if args.summary:
-            path = Path(args.summary)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
+        finally:
+            proxy.close()
+            _report(proxy.summary(), args.summary)
     return 0
+
+
+def _report(summary: dict[str, Any], path: str | None) -> None:
+    """Log each direction's counts; write the JSON ``summary`` to ``path`` if given."""
+    for d in DIRECTIONS:
+        s = summary["directions"][d]
+        delay = s["added_delay_us"] or {}
+        log.info(
+            "%s: %d forwarded (%d B), %d dropped, %d retransmitted, %d delayed, "
+            "%d stalled in %d stalls, added delay p50 %s / p99 %s µs",
+            d,
+            s["forwarded"],
+            s["bytes"],
+            s["dropped"],
+            s["retransmitted"],
+            s["delayed"],
+            s["stalled"],
+            s["stalls"],
+            delay.get("p50", "-"),
+            delay.get("p99", "-"),
+        )
+    if path is not None:
+        out = Path(path)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(summary, indent=2, sort_keys=True) + "\n")
