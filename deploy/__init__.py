@@ -1,17 +1,24 @@
-"""Everything that runs the swerve processes together, from outside them.
+"""Deployment of the swerve processes: start them, run experiments, report.
 
-* The main job (``python -m deploy``, :mod:`deploy.launcher`) and the ``swerve``
-  command (:mod:`deploy.cli`).
-* Experiments built on it: the two-arm cell (:mod:`deploy.cell`), the strategy
-  comparison (:mod:`deploy.compare`), the paper's Table 2 (:mod:`deploy.paper`)
-  and the plots of every run (:mod:`deploy.plots`).
-* Reliability tools: the soak (:mod:`deploy.soak`) with its stall probe
-  (:mod:`deploy.stallprobe`), the fault proxy (:mod:`deploy.faultproxy`,
-  :mod:`deploy.faultmodel`) and the fault matrix (:mod:`deploy.faults`).
-* Access: the zenoh certificate and access-control generator
-  (:mod:`deploy.zenoh_secure`).
-* Configuration files: ``config/*.toml`` and ``zenoh/*.json5``.
+``deploy`` starts the processes with ``python -m <package>`` and imports none
+of their insides. Every tool is ``python -m deploy.<tool>`` and ``swerve
+<command>`` (:mod:`deploy.cli`).
 
-It starts the processes through their command lines and imports none of their
-internals (an import-linter contract).
+Running the loop:
+    :mod:`deploy.run`: one scenario end to end (``python -m deploy``,
+    ``swerve run``), on :mod:`deploy.launcher`, which starts emulator, feed and
+    controller and merges their summaries; :mod:`deploy.cell`: several arms in
+    one cell; :mod:`deploy.plots`: the run's figures; :mod:`deploy.rundir`:
+    run directories and ``latest``.
+
+Experiments:
+    :mod:`deploy.compare` (every strategy on the comparison set),
+    :mod:`deploy.paper` (the paper's Table 2), :mod:`deploy.soak` (minutes
+    beside :mod:`deploy.stallprobe`), :mod:`deploy.faults` (a fault matrix
+    through :mod:`deploy.faultproxy`).
+
+Configuration and security:
+    ``deploy/config/*.toml`` (deployment files), ``deploy/zenoh/*.json5``
+    (zenoh templates), :mod:`deploy.zenoh_secure` (``swerve certs``: mutual
+    TLS and access control); :mod:`deploy.signals`: SIGINT/SIGTERM in one place.
 """
