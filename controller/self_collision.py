@@ -51,8 +51,8 @@ are judged, in this order (the first rule that applies decides; see
    * ``INVARIANT``: ``max d - min d < invariance_tol`` over the samples; the
      distance does not change with any joint (e.g. a tube in a plane parallel
      to an axis it turns about), its gradient is zero everywhere: such a pair
-     would make every constrained solve infeasible (the anchors: "an
-     ill-posed pair with ~zero gradient makes every QP infeasible").
+     would make every constrained solve infeasible (a pair whose distance
+     gradient is ~zero gives a constraint row of zeros with a positive bound).
    * ``NEVER_CLOSE`` (only if ``never_within`` is set): ``min d >
      never_within`` at every sample; the pair cannot meet within the joint
      ranges. Sampling can miss the closest configuration, so the margin must
