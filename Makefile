@@ -16,7 +16,7 @@ UV_COMPILE := $(BIN)/uv pip compile --quiet --generate-hashes --universal \
 	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
 STRESS_ARGS ?= tests/integration tests/interop
 
-.PHONY: run test unit integration test-stress test-latest lock lint typecheck imports unit bench bench-emulator paper compare cell soak faults fuzz clean help
+.PHONY: run test unit integration test-stress test-latest lock lint typecheck imports bench bench-emulator bench-faultproxy paper compare cell soak faults fuzz clean help
 
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
@@ -29,6 +29,7 @@ help:
 	@echo "make lock            refresh requirements/*.lock to the newest releases pyproject admits"
 	@echo "make bench           controller loop over 60 s and step cost vs obstacle count (JSON)"
 	@echo "make bench-emulator  emulator output period, overruns, input latency (JSON)"
+	@echo "make bench-faultproxy the fault proxy's own latency: pings through it, faults off"
 	@echo "make paper           reproduce the paper's Table 2 (ideal vs networked, 3 cases x 3 modes)"
 	@echo "make compare         every strategy on the comparison scenarios, networked:"
 	@echo "                     runs/compare/latest/compare.{json,md} and plots"
@@ -112,6 +113,9 @@ paper: $(RUN_STAMP)
 
 bench-emulator: $(DEV_STAMP)
 	$(BIN)/python tests/bench/bench_emulator.py $(ARGS)
+
+bench-faultproxy: $(DEV_STAMP)
+	$(BIN)/python tests/bench/bench_faultproxy.py $(ARGS)
 
 compare: $(RUN_STAMP)
 	$(BIN)/python -m deploy.compare $(ARGS)
