@@ -49,16 +49,22 @@ import zenoh
 
 from controller.arm_link import ArmLink
 from controller.command_guard import CommandGuard, GuardVerdict
-from controller.config import DEFAULT_FEED_CONNECT, ControllerConfig
+from controller.config import (
+    DEFAULT_FEED_CONNECT,
+    TABLE,
+    ControllerConfig,
+    effective_config,
+)
 from controller.errors import ControllerError, RobotLinkError
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
-from controller.strategies import build_strategy
+from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from protocol import command_channel as cc
+from protocol.config import project_version
 from protocol.robots import get_description
 from protocol.scenario import Scenario, load_scenario
 
@@ -94,9 +100,7 @@ class _Run:
         self.scenario: Scenario = load_scenario(config.scenario)
         self.description = get_description(self.scenario.robot)
         self.model = RobotModel.from_description(self.description)
-        strategy = build_strategy(
-            config.strategy, mode=config.mode, params=dict(config.strategy_params)
-        )
+        strategy = strategy_class(config.strategy)(config.strategy_params)
         self.step = ControlStep(self.model, strategy)
         self.duration_s = (
             config.duration_s
@@ -519,6 +523,8 @@ class _Run:
             "reconnect_ms": self.reconnect_ms,
             "stopped_by": self.stopped_by,
             "arm_link": None if self.arm_link is None else self.arm_link.summary(),
+            "version": project_version(),
+            "config": {TABLE: effective_config(self.config)},
         }
 
 
@@ -528,7 +534,10 @@ def run(
     """Run the controller until the scenario ends or ``stop`` is set.
 
     Without ``stop``, SIGINT and SIGTERM set one. Returns the summary; writes
-    ``cycles.npz`` and ``controller_summary.json`` to ``config.out_dir``.
+    ``cycles.npz`` and ``controller_summary.json`` to ``config.out_dir``. The
+    summary carries the project ``version`` and the effective configuration
+    (``config``, one table per process: ``{"controller": {...}}``, see
+    :func:`controller.config.effective_config`).
 
     Raises:
         ControllerError: the robot or the feed could not be reached, or the robot

@@ -14,7 +14,7 @@ from protocol.config import (
     ConfigError,
     add_config_arguments,
     configure_logging,
-    overrides_from,
+    setting,
 )
 from protocol.scenario import ScenarioError
 
@@ -28,6 +28,8 @@ examples:
   python -m controller --robot-host 192.168.1.10 --scenario case3   # a real UR arm
   python -m controller --transport udp --udp-port 30004   # the emulator's UDP option
   python -m controller --set stale_after_s=0.05 --set command_acceleration=10
+  python -m controller --strategy null_space --strategy-set k_ca=5
+  python -m controller --config local.toml --set strategy.clik_repulsive.v_rep=1.5
 
 The controller sends the swerve_control program to the robot's port 30003 if it
 is not running, drives it one command per received state, and on exit (end of
@@ -51,6 +53,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="NAME|FILE", help="case1, case2, case3, …")
     p.add_argument("--mode", choices=MODES, help="avoidance mode of the paper (I)")
     p.add_argument("--strategy", help="avoidance strategy (clik_repulsive)")
+    p.add_argument(
+        "--strategy-set",
+        action="append",
+        type=setting,
+        default=[],
+        metavar="KEY=VALUE",
+        help="set a parameter of the active strategy, the value read as TOML, "
+        "e.g. --strategy-set v_rep=1.5 (repeatable; = --set strategy.<name>.KEY)",
+    )
     p.add_argument("--duration", type=float, help="run length [s]")
     p.add_argument("--start-at-ns", type=int, help="shared scenario start (time_ns)")
     p.add_argument(
@@ -107,7 +118,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("\n".join(sorted(REGISTRY)))  # noqa: T201 (the output asked for)
         return 0
     configure_logging(args.log_level)
-    overrides = overrides_from(parser, args)
     flags = {
         "robot_host": args.robot_host,
         "rtde_port": args.rtde_port,
@@ -128,9 +138,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "arm_listen": tuple(args.arm_listen) if args.arm_listen else None,
         "arm_connect": tuple(args.arm_connect) if args.arm_connect else None,
     }
-    overrides.update({k: v for k, v in flags.items() if v is not None})
+    overrides = {k: v for k, v in flags.items() if v is not None}
     try:
-        config = load_config(args.config, overrides)
+        config = load_config(
+            args.config, overrides, sets=args.set, strategy_sets=args.strategy_set
+        )
     except ConfigError as exc:
         log.error("%s", exc)
         return 2

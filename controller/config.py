@@ -1,25 +1,59 @@
 """The controller's configuration: defaults in code, a TOML table, then flags.
 
-Loaded with :func:`protocol.config.load_config` from the ``[controller]`` table
-of a deployment file; strategy parameters come from the table
-``[controller.strategy.<name>]`` and are validated by the strategy itself.
+Loaded by the one loader of :mod:`protocol.config` from the ``[controller]``
+table of a deployment file, ``--set`` and the named flags. The strategy is
+either the shorthand ``strategy = "<name>"`` or the table form::
+
+    [controller.strategy]
+    name = "null_space"
+
+    [controller.strategy.null_space]     # that strategy's parameters
+    k_ca = 5.0
+
+Every ``[controller.strategy.<name>]`` present is validated, only the active
+strategy's is applied; the command line reaches the same keys with ``--set
+strategy.<name>.<key>=VALUE`` and, for the active strategy,
+``--strategy-set <key>=VALUE``. The strategy's ``mode`` is ``controller.mode``.
+Reference: ``docs/configuration.md``.
 """
 
 from __future__ import annotations
 
 import ipaddress
-from collections.abc import Mapping
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
-from protocol.config import ConfigError
-from protocol.config import load_config as load_layered
+from controller.strategies import (
+    STRATEGY_KEY,
+    StrategyParams,
+    load_strategy_params,
+    strategy_class,
+)
+from controller.strategies.clik_repulsive import ClikRepulsive
+from controller.strategies.params import Mode
+from protocol.config import (
+    COMMAND_LINE,
+    NOT_A_KEY,
+    ConfigError,
+    Layer,
+    build,
+    file_layer,
+    read_text,
+    to_table,
+)
 
-__all__ = ["MODES", "TABLE", "ControllerConfig", "load_config"]
+__all__ = [
+    "MODES",
+    "TABLE",
+    "ControllerConfig",
+    "effective_config",
+    "load_config",
+]
 
 TABLE: Final = "controller"
-MODES: Final = ("I", "II", "III")
+MODES: Final = tuple(m.value for m in Mode)
 TRANSPORTS: Final = ("tcp", "udp")
 DEFAULT_FEED_CONNECT: Final = ("tcp/127.0.0.1:7447",)
 
@@ -36,9 +70,11 @@ class ControllerConfig:
         transport: ``tcp`` (what a UR offers) or ``udp`` (emulator extension).
         frequency_hz: State rate asked from the robot [Hz].
         scenario: Scenario name or file (task and start configuration).
-        mode: Avoidance mode of the paper's method: I, II or III.
+        mode: Avoidance mode of the paper's method: I, II or III; also the
+            strategy's ``mode``.
         strategy: Strategy name in ``controller.strategies.REGISTRY``.
-        strategy_params: Overrides of the strategy's parameters.
+        strategy_params: The strategy's parameters (its ``Params``), from
+            ``[controller.strategy.<name>]``; not a key of the table.
         start_at_ns: Shared scenario start, ``time.time_ns()`` epoch; None = now.
         duration_s: Run length [s]; None = the scenario's duration.
         feed_connect: Zenoh endpoints of the obstacle feed; None is
@@ -86,9 +122,12 @@ class ControllerConfig:
     transport: str = "tcp"
     frequency_hz: float = 500.0
     scenario: str = "case2"
-    mode: str = "I"
-    strategy: str = "clik_repulsive"
-    strategy_params: Mapping[str, Any] = field(default_factory=dict)
+    mode: Mode = Mode.SIX_DOF
+    strategy: str = ClikRepulsive.name
+    strategy_params: StrategyParams = field(
+        default_factory=ClikRepulsive.Params,
+        metadata={NOT_A_KEY: "the table [controller.strategy.<name>]"},
+    )
     start_at_ns: int | None = None
     duration_s: float | None = None
     feed_connect: tuple[str, ...] | None = None
@@ -117,8 +156,19 @@ class ControllerConfig:
             raise ConfigError(
                 f"{TABLE}.robot_host", f"not an IP address: {self.robot_host!r}"
             ) from None
-        if self.mode not in MODES:
-            raise ConfigError(f"{TABLE}.mode", f"one of {', '.join(MODES)}")
+        params_type = strategy_class(self.strategy).Params
+        if type(self.strategy_params) is not params_type:
+            raise ConfigError(
+                f"{TABLE}.strategy_params",
+                f"must be {params_type.__name__} for strategy {self.strategy!r}",
+            )
+        if self.strategy_params.mode is not self.mode:
+            # One mode in force: the deployment's.
+            object.__setattr__(
+                self,
+                "strategy_params",
+                replace(self.strategy_params, mode=self.mode),  # type: ignore[type-var]
+            )
         if self.transport not in TRANSPORTS:
             raise ConfigError(f"{TABLE}.transport", f"one of {', '.join(TRANSPORTS)}")
         positive = {
@@ -151,12 +201,125 @@ class ControllerConfig:
             raise ConfigError(f"{TABLE}.settle_s", "must be >= 0")
 
 
+class _StrategyParts:
+    """The strategy settings of one layer: the name, and tables by strategy."""
+
+    def __init__(self, source: str, text: bool) -> None:
+        self.source = source
+        self.text = text
+        self.name: str | None = None
+        self.tables: dict[str, dict[str, Any]] = {}
+
+    def set_name(self, value: Any, key: str) -> None:
+        if self.text and isinstance(value, str):
+            value = read_text(value, str)
+        if not isinstance(value, str):
+            raise ConfigError(key, "must be a strategy name (str)", self.source)
+        self.name = value
+
+    def add_table(self, name: str, values: Any) -> None:
+        key = f"{STRATEGY_KEY}.{name}"
+        if not isinstance(values, dict):
+            raise ConfigError(key, "must be a table of parameters", self.source)
+        strategy_class(name, self.source)
+        self.tables.setdefault(name, {}).update(values)
+
+
+def _split(layer: Layer) -> tuple[Layer, _StrategyParts]:
+    """A layer's ``strategy`` keys apart from the rest (the keys as written)."""
+    rest: dict[str, Any] = {}
+    parts = _StrategyParts(layer.source, layer.text)
+    for key, value in layer.values.items():
+        head, _, tail = key.partition(".")
+        if head != "strategy":
+            rest[key] = value
+        elif not tail and isinstance(value, dict):  # the table form
+            for sub, sub_value in value.items():
+                if sub == "name":
+                    parts.set_name(sub_value, f"{STRATEGY_KEY}.name")
+                else:
+                    parts.add_table(sub, sub_value)
+        elif not tail or tail == "name":  # the shorthand, or --set strategy.name
+            parts.set_name(value, f"{TABLE}.{key}")
+        else:  # --set strategy.<name>.<key>=VALUE
+            name, _, param = tail.partition(".")
+            if not param:
+                raise ConfigError(
+                    f"{TABLE}.{key}",
+                    "needs a parameter: strategy.<name>.<key>=VALUE",
+                    layer.source,
+                )
+            parts.add_table(name, {param: value})
+    return Layer(layer.source, rest, layer.text), parts
+
+
 def load_config(
-    path: str | Path | None = None, overrides: Mapping[str, Any] | None = None
+    path: str | Path | None = None,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    sets: Sequence[tuple[str, str]] = (),
+    strategy_sets: Sequence[tuple[str, str]] = (),
 ) -> ControllerConfig:
-    """Defaults, then ``[controller]`` of the TOML file, then overrides.
+    """Defaults, ``[controller]`` of the file, ``--set``, ``--strategy-set``, flags.
+
+    Args:
+        path: A deployment TOML file, or None.
+        overrides: Typed values of the named flags (``--strategy``, ...).
+        sets: ``--set`` items as ``(key, text)``.
+        strategy_sets: ``--strategy-set`` items: keys of the active
+            strategy's table, as ``(key, text)``.
+
+    Returns:
+        The configuration, the active strategy's parameters with their
+        defaults filled in.
 
     Raises:
-        ConfigError: naming the dotted key at fault.
+        ConfigError: naming the dotted key at fault and where it came from.
     """
-    return load_layered(ControllerConfig, TABLE, path, overrides)
+    layers: list[Layer] = []
+    if path is not None:
+        layers.append(file_layer(path, TABLE))
+    if sets:
+        layers.append(Layer("--set", dict(sets), text=True))
+    if overrides:
+        layers.append(Layer(COMMAND_LINE, overrides))
+    split = [_split(layer) for layer in layers]
+    name: str = ClikRepulsive.name
+    name_source = None
+    for _, parts in split:
+        if parts.name is not None:
+            name, name_source = parts.name, parts.source
+    strategy_class(name, name_source)
+    plain = build(ControllerConfig, TABLE, [rest for rest, _ in split])
+    mentioned = {n for _, parts in split for n in parts.tables}
+
+    def params_of(each: str) -> StrategyParams:
+        tables = [
+            Layer(parts.source, parts.tables[each], parts.text)
+            for _, parts in split
+            if each in parts.tables
+        ]
+        if each == name and strategy_sets:
+            tables.append(Layer("--strategy-set", dict(strategy_sets), text=True))
+        return load_strategy_params(each, tables, mode=plain.mode)
+
+    # The inactive strategies' tables are validated too: a typo there fails
+    # now, not on the day the deployment switches strategy.
+    for each in sorted(mentioned - {name}):
+        params_of(each)
+    return replace(plain, strategy=name, strategy_params=params_of(name))
+
+
+def effective_config(config: ControllerConfig) -> dict[str, Any]:
+    """The configuration in force, shaped as the TOML table that would give it.
+
+    The strategy is the table form: ``strategy = {name = ..., <name> = {...}}``
+    with every parameter (defaults filled in) but ``mode``, which is
+    ``controller.mode``. JSON-ready (None stays: TOML has no null).
+    """
+    table = to_table(config)
+    del table["strategy_params"]
+    params = to_table(config.strategy_params)
+    del params["mode"]
+    table["strategy"] = {"name": config.strategy, config.strategy: params}
+    return table

@@ -16,12 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from controller.config import ControllerConfig
+from controller.config import TABLE, ControllerConfig, effective_config
 from controller.model import RobotModel
 from controller.runlog import CycleLog
 from controller.simulate import simulate
-from controller.strategies import build_strategy
+from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
+from protocol.config import project_version
 from protocol.robots import get_description
 from protocol.scenario import load_scenario
 
@@ -35,9 +36,7 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
     scenario = load_scenario(config.scenario)
     description = get_description(scenario.robot)
     model = RobotModel.from_description(description)
-    strategy = build_strategy(
-        config.strategy, mode=config.mode, params=dict(config.strategy_params)
-    )
+    strategy = strategy_class(config.strategy)(config.strategy_params)
     q0 = np.asarray(scenario.q0, dtype=np.float64)
     model.update(q0)
     p0 = model.tcp_position()
@@ -98,6 +97,8 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
         "duration_s": duration,
         "min_distance_m": float(np.min(result.d_min)) if steps else None,
         "final_position_error_m": float(np.linalg.norm(model.tcp_position() - end)),
+        "version": project_version(),
+        "config": {TABLE: effective_config(config)},
     }
     if config.out_dir:
         out = Path(config.out_dir)

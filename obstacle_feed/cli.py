@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from obstacle_feed import app
 from obstacle_feed.config import DEFAULT_LISTEN, load_config
 from obstacle_feed.errors import ConfigError, FeedError
-from protocol.config import add_config_arguments, configure_logging, overrides_from
+from protocol.config import add_config_arguments, configure_logging
 from protocol.keys import DEFAULT_CELL
 from protocol.scenario import ScenarioError, list_scenarios
 
@@ -101,7 +101,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
-    overrides = overrides_from(parser, args)
     flags = {
         "scenario": args.scenario,
         "rate_hz": args.rate,
@@ -113,9 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "connect": tuple(args.connect) if args.connect else None,
         "allow_remote": args.allow_remote,
     }
-    overrides.update({k: v for k, v in flags.items() if v is not None})
+    overrides = {k: v for k, v in flags.items() if v is not None}
     try:
-        config = load_config(args.config, overrides)
+        config = load_config(args.config, overrides, sets=args.set)
         app.run(config)
     except (ConfigError, ScenarioError) as exc:
         log.error("%s", exc)

@@ -1,9 +1,9 @@
 """The feed's configuration: defaults in code, then a TOML table, then flags.
 
-Loading order (hypercorn's layering, as in :mod:`robot_emulator.config`): the
-dataclass defaults, the ``[obstacle_feed]`` table of a deployment file
-(``deploy/config/*.toml``), then command-line flags, of which any field can be
-set with ``--set key=value``. Zenoh's own settings live in a json5 file
+Loading order, as in :mod:`robot_emulator.config`: the dataclass defaults, the
+``[obstacle_feed]`` table of a deployment file (``deploy/config/*.toml``), the
+``--set key=value`` items, then the named flags; one loader and one rule for
+every value (:mod:`protocol.config`; reference: ``docs/configuration.md``). Zenoh's own settings live in a json5 file
 (``zenoh_config``) or, by default, in :mod:`obstacle_feed.zenoh_config`.
 """
 
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -134,13 +134,15 @@ class FeedConfig:
 def load_config(
     path: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    *,
+    sets: Sequence[tuple[str, str]] = (),
 ) -> FeedConfig:
     """Defaults, then ``[obstacle_feed]`` of the TOML file at ``path``, then overrides.
 
     Args:
         path: A deployment TOML file; only its ``[obstacle_feed]`` table is read.
-        overrides: Field values from the command line (strings from ``--set``
-            are converted to the field's type).
+        overrides: Typed values of the named flags.
+        sets: ``--set`` items as ``(key, text)``, read by the text rule.
 
     Returns:
         The validated configuration.
@@ -150,6 +152,7 @@ def load_config(
             (names the dotted key).
     """
     try:
-        return load_layered(FeedConfig, TABLE, path, overrides)
+        return load_layered(FeedConfig, TABLE, path, overrides, sets=sets)
     except SharedConfigError as exc:
-        raise ConfigError(exc.key, exc.reason) from None
+        where = f" ({exc.source})" if exc.source else ""
+        raise ConfigError(exc.key, exc.reason + where) from None

@@ -1,35 +1,72 @@
-"""Layered configuration for every process: dataclass defaults, a TOML table, overrides.
+"""One typed configuration path for every process: defaults, a file, the command line.
 
-Each process keeps its settings in a frozen dataclass (defaults in code) and
-calls :func:`load_config` with its table name (``robot_emulator``,
-``obstacle_feed``, ``controller``). One deployment file
-(``deploy/config/<env>.toml``) holds one table per process, so shared facts are
-written once; ``--set key=value`` overrides any field as text, converted to the
-field's type. Errors name the dotted key at fault.
+Each process keeps its settings in a frozen dataclass (the defaults are in code)
+and loads it with :func:`load_config` from its table of a deployment file
+(``[robot_emulator]``, ``[obstacle_feed]``, ``[controller]`` of
+``deploy/config/<env>.toml``), so shared facts are written once. The layers,
+later ones winning: the dataclass defaults, the file's table, the ``--set
+KEY=VALUE`` items in their order, then the process's named flags
+(``--scenario``, ``--mode``, ...).
+
+One rule converts every value, whatever its layer, to the type of its field
+(resolved with :func:`typing.get_type_hints`, never read from annotation text):
+
+* A file's values are TOML's: ``bool`` takes only ``true``/``false``; ``int``
+  takes an integer, never a bool or a float; ``float`` takes a float or an
+  integer, never a bool; ``str`` a string; an :class:`enum.Enum` its value or
+  name (any case); a ``tuple`` an array, each item by the same rule.
+* Command-line text (``--set``) is read as a TOML value (``tomllib.loads("v = "
+  + text)``); text that is not one is the bare string, as is any text for a
+  string field (``--set scenario=case2``). A tuple field also takes a comma
+  list (``--set q0=0,-1.57,1.57``), its items read by the same rule; ``none``
+  or nothing sets an optional field to None.
+
+Errors (:class:`ConfigError`) name the dotted key as the user wrote it, with
+the table (``controller.stale_after_s``), and where the value came from: the
+file's path, ``--set`` or ``command line``. ``docs/configuration.md`` is the
+reference of every table and key.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import enum
+import importlib.metadata
 import logging
 import sys
 import tomllib
-from collections.abc import Mapping
+import types
+import typing
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, TypeVar
 
 __all__ = [
+    "COMMAND_LINE",
+    "NOT_A_KEY",
     "ConfigError",
+    "Layer",
     "add_config_arguments",
+    "build",
     "configure_logging",
+    "convert",
+    "describe",
+    "file_layer",
     "load_config",
-    "overrides_from",
-    "parse_overrides",
     "parse_version",
+    "project_version",
+    "read_text",
+    "setting",
+    "to_table",
 ]
 
 T = TypeVar("T")
+
+NOT_A_KEY = "swerve.not_a_key"
+"""Field metadata: the field is set by code, not a key of the table (the reason)."""
+COMMAND_LINE = "command line"
+"""Source of the values of a process's named flags (and of Python callers)."""
 
 
 class ConfigError(ValueError):
@@ -37,12 +74,33 @@ class ConfigError(ValueError):
 
     Attributes:
         key: The dotted key at fault, e.g. ``robot_emulator.port``.
+        reason: What is wrong with it.
+        source: Where the value came from (a file's path, ``--set``, ...), or
+            None when unknown (a default, or a rule between several keys).
     """
 
-    def __init__(self, key: str, reason: str) -> None:
-        super().__init__(f"{key}: {reason}")
+    def __init__(self, key: str, reason: str, source: str | None = None) -> None:
+        where = f" ({source})" if source else ""
+        super().__init__(f"{key}: {reason}{where}")
         self.key = key
         self.reason = reason
+        self.source = source
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class Layer:
+    """One layer of settings and where it came from.
+
+    Attributes:
+        source: Named in errors: the file's path, ``--set``, ``command line``.
+        values: Field values by key, the keys as the user wrote them.
+        text: The values are command-line text, read by :func:`read_text`;
+            otherwise they are typed (TOML's, or argparse's).
+    """
+
+    source: str
+    values: Mapping[str, Any]
+    text: bool = False
 
 
 def parse_version(text: str) -> tuple[int, int, int, int]:
@@ -53,78 +111,210 @@ def parse_version(text: str) -> tuple[int, int, int, int]:
     return (*parts, 0, 0, 0)[:4]  # type: ignore[return-value]
 
 
-def parse_overrides(items: list[str]) -> dict[str, str]:
-    """``["a=1", "b = x"]`` → ``{"a": "1", "b": "x"}``.
+def setting(item: str) -> tuple[str, str]:
+    """``"a.b = 1"`` → ``("a.b", "1")``: the argparse type of ``--set``.
 
     Raises:
-        ValueError: an item has no ``=``.
+        argparse.ArgumentTypeError: The item has no ``=`` or no key.
     """
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"--set needs KEY=VALUE, got {item!r}")
-        out[key.strip()] = value.strip()
-    return out
+    key, sep, value = item.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"needs KEY=VALUE, got {item!r}")
+    return key.strip(), value.strip()
 
 
-def _coerce(table: str, key: str, value: Any, kind: str) -> Any:
-    """Convert a TOML or ``--set`` value to the field's annotated type ``kind``."""
-    try:
-        if isinstance(value, str):
-            if value.lower() in ("none", "null", "") and "None" in kind:
-                return None
-            if kind.startswith("tuple[int, int, int, int]"):
-                return parse_version(value)
-            if kind.startswith("tuple[float"):
-                return tuple(float(x) for x in value.split(","))
-            if kind.startswith("tuple[str"):
-                return tuple(x.strip() for x in value.split(",") if x.strip())
-            if kind.startswith("bool"):
-                if value.lower() not in ("true", "false", "1", "0"):
-                    raise ValueError(value)
-                return value.lower() in ("true", "1")
-            if kind.startswith("int"):
-                return int(value)
-            if kind.startswith("float"):
-                return float(value)
-            return value
-        if isinstance(value, list):
-            return tuple(value)
-        if (
-            isinstance(value, int)
-            and not isinstance(value, bool)
-            and kind.startswith("float")
-        ):
-            return float(value)
-        return value
-    except ValueError:
-        reason = f"cannot read {value!r} as {kind}"
-        raise ConfigError(f"{table}.{key}", reason) from None
+# ------------------------------------------------------------ the one rule
+class _MismatchError(Exception):
+    """A value does not fit a type (the caller names the key)."""
 
 
-def _check_type(table: str, key: str, value: Any, kind: str) -> None:
-    """Refuse values of the wrong type (TOML gives typed values)."""
+def _optional(kind: Any) -> tuple[Any, bool]:
+    """``X | None`` → ``(X, True)``; any other type → ``(kind, False)``."""
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(kind) if a is not type(None)]
+        if len(args) == 1:
+            return args[0], len(args) < len(typing.get_args(kind))
+    return kind, False
+
+
+def describe(kind: Any) -> str:
+    """A type as the documentation and the errors name it (``list of float``)."""
+    base, optional = _optional(kind)
+    tail = " or none" if optional else ""
+    if isinstance(base, type) and issubclass(base, enum.Enum):
+        return f"one of {', '.join(str(m.value) for m in base)}{tail}"
+    if typing.get_origin(base) is tuple:
+        args = typing.get_args(base)
+        if len(args) == 2 and args[1] is Ellipsis:  # noqa: PLR2004
+            return f"list of {describe(args[0])}{tail}"
+        return f"list of {len(args)} {describe(args[0])}{tail}"
+    if base is bool:
+        return f"bool (true or false){tail}"
+    return f"{getattr(base, '__name__', str(base))}{tail}"
+
+
+def _show(value: Any) -> str:
+    """A value as the user wrote it: TOML's ``true``, strings quoted."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, dict):
+        return "a table"
+    return repr(value)
+
+
+def _convert(value: Any, kind: Any) -> Any:
+    """A typed value as a value of ``kind``; raises :class:`_MismatchError`."""
+    base, optional = _optional(kind)
     if value is None:
-        if "None" not in kind:
-            raise ConfigError(f"{table}.{key}", "must not be none")
-        return
-    expected: tuple[type, ...]
-    if kind.startswith("tuple"):
-        expected = (tuple,)
-    elif kind.startswith("bool"):
-        expected = (bool,)
-    elif kind.startswith("int"):
-        expected = (int,)
-    elif kind.startswith("float"):
-        expected = (float, int)
-    elif kind.startswith("Mapping") or kind.startswith("dict"):
-        expected = (dict,)
-    else:
-        expected = (str,)
-    bad_bool = isinstance(value, bool) and not kind.startswith("bool")
-    if bad_bool or not isinstance(value, expected):
-        raise ConfigError(f"{table}.{key}", f"must be {kind}, got {value!r}")
+        if optional:
+            return None
+        raise _MismatchError
+    if base is Any:
+        return value
+    if base is bool:
+        if isinstance(value, bool):
+            return value
+    elif base is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+    elif base is float:
+        if isinstance(value, int | float) and not isinstance(value, bool):
+            return float(value)
+    elif base is str:
+        if isinstance(value, str):
+            return value
+    elif isinstance(base, type) and issubclass(base, enum.Enum):
+        if isinstance(value, base):
+            return value
+        if isinstance(value, str):
+            folded = value.strip().casefold()
+            for member in base:
+                if folded in (str(member.value).casefold(), member.name.casefold()):
+                    return member
+    elif typing.get_origin(base) is tuple and isinstance(value, list | tuple):
+        args = typing.get_args(base)
+        if len(args) == 2 and args[1] is Ellipsis:  # noqa: PLR2004
+            return tuple(_convert(item, args[0]) for item in value)
+        if len(args) == len(value):
+            return tuple(_convert(v, k) for v, k in zip(value, args, strict=True))
+    raise _MismatchError
+
+
+def _toml_value(text: str) -> tuple[bool, Any]:
+    """``(True, value)`` if ``text`` is one TOML value, else ``(False, text)``."""
+    try:
+        return True, tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return False, text
+
+
+def read_text(text: str, kind: Any) -> Any:
+    """Command-line text as a value of ``kind``, by the rule of the module docstring.
+
+    Raises:
+        ValueError: The text cannot be read as ``kind``.
+    """
+    base, optional = _optional(kind)
+    text = text.strip()
+    if optional and text.casefold() in ("", "none"):
+        return None
+    try:
+        if base is str:
+            parsed, value = _toml_value(text)
+            return _convert(value if parsed and isinstance(value, str) else text, base)
+        if typing.get_origin(base) is tuple:
+            parsed, value = _toml_value(text)
+            if parsed and isinstance(value, list):
+                return _convert(value, base)
+            args = typing.get_args(base)
+            items = [x for x in text.split(",") if x.strip()]
+            kinds = [args[0]] * len(items) if args[-1] is Ellipsis else list(args)
+            if len(kinds) != len(items):
+                raise _MismatchError
+            return tuple(read_text(x, k) for x, k in zip(items, kinds, strict=True))
+        parsed, value = _toml_value(text)
+        return _convert(value, base)
+    except (_MismatchError, ValueError):
+        raise ValueError(f"cannot read {text!r} as {describe(kind)}") from None
+
+
+def convert(value: Any, kind: Any, *, text: bool = False) -> Any:
+    """``value`` as a value of ``kind``: typed (TOML's rule), or text (``--set``'s).
+
+    Raises:
+        ValueError: Naming the value and the type.
+    """
+    if text and isinstance(value, str):
+        return read_text(value, kind)
+    try:
+        return _convert(value, kind)
+    except _MismatchError:
+        if value is None:
+            raise ValueError("must not be none") from None
+        raise ValueError(f"cannot read {_show(value)} as {describe(kind)}") from None
+
+
+# ------------------------------------------------------------ the loader
+def file_layer(path: str | Path, table: str) -> Layer:
+    """The ``[table]`` of a TOML file (empty if the file has none).
+
+    Raises:
+        ConfigError: The file cannot be read, or ``table`` is not a table.
+    """
+    try:
+        with open(path, "rb") as fh:
+            document = tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(str(path), f"cannot read: {exc}") from None
+    section = document.get(table, {})
+    if not isinstance(section, dict):
+        raise ConfigError(table, "must be a table", str(path))
+    return Layer(str(path), section)
+
+
+def build(cls: type[T], table: str, layers: Iterable[Layer]) -> T:
+    """The dataclass ``cls``: its defaults, then each layer's values in order.
+
+    Args:
+        cls: A dataclass whose fields are the keys of ``table`` (but those
+            whose metadata holds :data:`NOT_A_KEY`, which code sets).
+        table: Dotted name of the table, the prefix of every error's key.
+        layers: The values; a later layer wins.
+
+    Returns:
+        The instance (its ``__post_init__`` validates across fields).
+
+    Raises:
+        ConfigError: An unknown key, a value of the wrong type, or one its
+            ``__post_init__`` refuses; naming the key and the layer's source.
+    """
+    fields = {
+        f.name: f
+        for f in dataclasses.fields(cls)  # type: ignore[arg-type]
+        if f.init and f.metadata.get(NOT_A_KEY) is None
+    }
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    sources: dict[str, str] = {}
+    for layer in layers:
+        for key, raw in layer.values.items():
+            dotted = f"{table}.{key}"
+            if key not in fields:
+                known = ", ".join(sorted(fields))
+                raise ConfigError(
+                    dotted, f"unknown key {key!r} (known: {known})", layer.source
+                )
+            try:
+                values[key] = convert(raw, hints[key], text=layer.text)
+            except ValueError as exc:
+                raise ConfigError(dotted, str(exc), layer.source) from None
+            sources[dotted] = layer.source
+    try:
+        return cls(**values)
+    except ConfigError as exc:
+        if exc.source is None and exc.key in sources:
+            raise ConfigError(exc.key, exc.reason, sources[exc.key]) from None
+        raise
 
 
 def load_config(
@@ -132,45 +322,64 @@ def load_config(
     table: str,
     path: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    *,
+    sets: Sequence[tuple[str, str]] = (),
 ) -> T:
-    """Defaults of dataclass ``cls``, then ``[table]`` of the TOML file, then overrides.
+    """Defaults of ``cls``, then ``[table]`` of the file, ``--set`` items, overrides.
+
+    Args:
+        cls: The process's configuration dataclass.
+        table: Its table name (``controller``).
+        path: A deployment TOML file, or None.
+        overrides: Typed values of the named flags (source ``command line``).
+        sets: ``--set`` items as ``(key, text)`` (see :func:`setting`).
 
     Raises:
-        ConfigError: an unknown key, an unreadable file, or an invalid value (the
-            dataclass's ``__post_init__`` raises ConfigError itself).
+        ConfigError: Naming the dotted key and its source.
     """
-    fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    values: dict[str, Any] = {}
-    layers: list[Mapping[str, Any]] = []
+    layers = []
     if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                document = tomllib.load(fh)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
-            raise ConfigError(str(path), f"cannot read: {exc}") from None
-        section = document.get(table, {})
-        if not isinstance(section, dict):
-            raise ConfigError(table, "must be a table")
-        layers.append(section)
+        layers.append(file_layer(path, table))
+    if sets:
+        layers.append(Layer("--set", dict(sets), text=True))
     if overrides:
-        layers.append(overrides)
-    for layer in layers:
-        for key, value in layer.items():
-            if key not in fields:
-                raise ConfigError(
-                    f"{table}.{key}",
-                    f"unknown key (known: {', '.join(sorted(fields))})",
-                )
-            kind = str(fields[key].type)
-            coerced = _coerce(table, key, value, kind)
-            _check_type(table, key, coerced, kind)
-            values[key] = coerced
+        layers.append(Layer(COMMAND_LINE, overrides))
+    return build(cls, table, layers)
+
+
+def to_table(instance: Any) -> dict[str, Any]:
+    """A config dataclass as a JSON-ready table: tuples as lists, Enums by value.
+
+    Nested dataclasses become nested tables; None stays (JSON ``null``).
+    """
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return to_table(value)
+        if isinstance(value, enum.Enum):
+            return value.value
+        if isinstance(value, tuple | list):
+            return [plain(v) for v in value]
+        return value
+
+    return {
+        f.name: plain(getattr(instance, f.name)) for f in dataclasses.fields(instance)
+    }
+
+
+def project_version() -> str:
+    """The installed ``swerve`` distribution's version, for run summaries.
+
+    ``"unknown"`` when the code runs from a source tree that was never
+    installed (``pip install -e .`` records it; ``make`` does that).
+    """
     try:
-        return cls(**values)
-    except TypeError as exc:
-        raise ConfigError(table, str(exc)) from None
+        return importlib.metadata.version("swerve")
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
 
 
+# ------------------------------------------------------------ command line
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
 
@@ -185,9 +394,11 @@ def add_config_arguments(parser: argparse.ArgumentParser, example: str) -> None:
     parser.add_argument(
         "--set",
         action="append",
+        type=setting,
         default=[],
         metavar="KEY=VALUE",
-        help=f"set any config field, e.g. --set {example} (repeatable)",
+        help=f"set any config field, the value read as TOML, e.g. --set {example} "
+        "(repeatable; named flags win)",
     )
     parser.add_argument(
         "--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
@@ -197,13 +408,3 @@ def add_config_arguments(parser: argparse.ArgumentParser, example: str) -> None:
 def configure_logging(level: str) -> None:
     """One log format for every process, on standard error."""
     logging.basicConfig(level=level, format=LOG_FORMAT, stream=sys.stderr)
-
-
-def overrides_from(
-    parser: argparse.ArgumentParser, args: argparse.Namespace
-) -> dict[str, Any]:
-    """The ``--set`` items as a dict; a malformed one is a usage error (exit 2)."""
-    try:
-        return dict(parse_overrides(args.set))
-    except ValueError as exc:
-        parser.error(str(exc))

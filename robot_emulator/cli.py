@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import logging
 from collections.abc import Sequence
+from typing import Any
 
 from protocol.config import (
     ConfigError,
     add_config_arguments,
     configure_logging,
-    overrides_from,
 )
 from robot_emulator import app
 from robot_emulator.config import PROGRAMS, load_config, parse_version
@@ -114,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     configure_logging(args.log_level)
-    overrides = overrides_from(parser, args)
+    overrides: dict[str, Any] = {}
     for key in ("host", "port", "udp_port"):
         if getattr(args, key) is not None:
             overrides[key] = getattr(args, key)
@@ -145,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, key):
             overrides[key] = tuple(getattr(args, key))
     try:
-        config = load_config(args.config, overrides)
+        config = load_config(args.config, overrides, sets=args.set)
     except ConfigError as exc:
         log.error("%s", exc)
         return 2

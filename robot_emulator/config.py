@@ -1,14 +1,15 @@
 """The emulator's configuration: defaults in code, then a TOML table, then flags.
 
-Loading order (hypercorn's layering): the dataclass defaults, the
-``[robot_emulator]`` table of a deployment file (``deploy/config/*.toml``), then
-command-line flags, of which any field can be set with ``--set key=value``.
+Loading order: the dataclass defaults, the ``[robot_emulator]`` table of a
+deployment file (``deploy/config/*.toml``), the ``--set key=value`` items, then
+the named flags; one loader and one rule for every value
+(:mod:`protocol.config`; reference: ``docs/configuration.md``).
 """
 
 from __future__ import annotations
 
 import ipaddress
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
@@ -177,10 +178,18 @@ class EmulatorConfig:
 def load_config(
     path: str | Path | None = None,
     overrides: Mapping[str, Any] | None = None,
+    *,
+    sets: Sequence[tuple[str, str]] = (),
 ) -> EmulatorConfig:
-    """Defaults, then ``[robot_emulator]`` of the TOML file at ``path``, then overrides.
+    """Defaults, ``[robot_emulator]`` of the file at ``path``, ``--set``, flags.
+
+    Args:
+        path: A deployment TOML file, or None.
+        overrides: Typed values of the named flags.
+        sets: ``--set`` items as ``(key, text)``.
 
     Raises:
-        ConfigError: an unknown key or an invalid value (names the dotted key).
+        ConfigError: an unknown key or an invalid value (names the dotted key
+            and where it came from).
     """
-    return load_layered(EmulatorConfig, TABLE, path, overrides)
+    return load_layered(EmulatorConfig, TABLE, path, overrides, sets=sets)

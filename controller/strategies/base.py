@@ -22,16 +22,23 @@ Frames: everything is in the robot base frame; units SI.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from typing import Any, ClassVar, NamedTuple, Protocol, Self
+from collections.abc import Sequence
+from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
 from controller.arrays import Matrix, Vector
 from controller.geometry import DistancePair
 from controller.model import RobotModel
+from controller.strategies.params import Mode
 
-__all__ = ["AvoidanceStrategy", "KinematicState", "StepResult", "TaskReference"]
+__all__ = [
+    "AvoidanceStrategy",
+    "KinematicState",
+    "StepResult",
+    "StrategyParams",
+    "TaskReference",
+]
 
 
 class KinematicState(NamedTuple):
@@ -125,34 +132,37 @@ class StepResult(NamedTuple):
     e: Vector | None = None
 
 
+class StrategyParams(Protocol):
+    """What every strategy's frozen ``<Name>Params`` dataclass offers."""
+
+    @property
+    def mode(self) -> Mode:
+        """The avoidance mode in force (the deployment's ``controller.mode``)."""
+        ...
+
+
 class AvoidanceStrategy(Protocol):
     """A reactive avoidance method: state, task and distances in, ``qd`` out.
 
     Implementations live one per module in :mod:`controller.strategies` and
     are listed in its ``REGISTRY``. Each keeps its parameters in a frozen
-    ``<Name>Params`` dataclass in its own module.
+    ``<Name>Params`` dataclass in its own module (its ``Params``), loaded from
+    the table ``[controller.strategy.<name>]`` by the one configuration loader
+    (``docs/configuration.md``); the strategy is built from that instance.
     """
 
     name: ClassVar[str]
     """Registry key and the name of the TOML table ``[controller.strategy.<name>]``."""
+    Params: ClassVar[type[Any]]
+    """The strategy's parameter dataclass, whose fields are that table's keys."""
 
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from a parameter table (validated, naming the key at fault).
+    def __init__(self, params: Any = None) -> None:
+        """Build from an instance of ``Params`` (None: its defaults)."""
+        ...
 
-        Args:
-            params: Overrides of the strategy's defaults, e.g. the TOML table
-                ``[controller.strategy.<name>]``; empty for the defaults.
-            mode: The paper's avoidance mode (``"I"``, ``"II"`` or ``"III"``)
-                if the deployment selects one; a strategy that cannot honour
-                it raises ``ConfigError``.
-
-        Returns:
-            The strategy.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value.
-        """
+    @property
+    def params(self) -> StrategyParams:
+        """The parameters in force."""
         ...
 
     def step(

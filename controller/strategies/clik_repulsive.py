@@ -95,9 +95,9 @@ Deviations:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields, replace
-from typing import Any, ClassVar, Final, Self
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Any, ClassVar, Final
 
 import numpy as np
 
@@ -105,13 +105,7 @@ from controller.arrays import Matrix, Vector
 from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.params import (
-    Mode,
-    parse_bool,
-    parse_mode,
-    parse_number,
-    with_mode,
-)
+from controller.strategies.params import Mode, require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -152,11 +146,11 @@ class ClikRepulsiveParams:
     that the simulated gains "would have been acceptable" on the real robot
     too; and the low real-robot gains (``k_er = 0.16`` /s, a 6 s time
     constant) let orientation errors linger long after an avoidance. Use
-    :meth:`paper_real` (or ``preset = "paper_real"``) on hardware with
-    latency.
+    :meth:`paper_real` (in the table: ``v_rep = 1.0``, ``k_ep = 1.0``,
+    ``k_er = 0.16``) on hardware with latency.
 
     Attributes:
-        mode: Avoidance mode (I, II, III).
+        mode: Avoidance mode (I, II, III); set by ``controller.mode``.
         v_rep: Repulsive speed magnitude ``v_rep`` [m/s] (Table 3).
         k_ep: Position error gain ``k_ep`` [1/s] (Table 3).
         k_er: Orientation error gain ``k_er`` [1/s] (Table 3).
@@ -188,29 +182,13 @@ class ClikRepulsiveParams:
     d_full: float = 0.05
     use_surface_distance: bool = True
 
-    PRESETS: ClassVar[tuple[str, ...]] = ("paper_simulated", "paper_real")
-
     def __post_init__(self) -> None:
-        """Validate the values.
+        """Validate the values (the loader has checked their types).
 
         Raises:
             protocol.config.ConfigError: Naming the key at fault.
         """
-        object.__setattr__(self, "mode", parse_mode(self.mode, f"{TABLE}.mode"))
-        for item in fields(self):
-            value = getattr(self, item.name)
-            if item.name in {"mode", "use_surface_distance"}:
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"{TABLE}.{item.name}", f"a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"{TABLE}.{item.name}", f"finite, got {value!r}")
-            object.__setattr__(self, item.name, float(value))
-        if not isinstance(self.use_surface_distance, bool):
-            raise ConfigError(
-                f"{TABLE}.use_surface_distance",
-                f"true or false, got {self.use_surface_distance!r}",
-            )
+        require_finite(self, TABLE)
         positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup")
         non_negative = ("v_rep", "k_ep", "k_er", "lambda_max", "v_inf", "d_full")
         for name in positive:
@@ -235,47 +213,6 @@ class ClikRepulsiveParams:
     def paper_real(cls, **overrides: Any) -> ClikRepulsiveParams:
         """Table 1 with Table 3's real-robot gains (v_rep 1, k_ep 1, k_er 0.16)."""
         return replace(cls(v_rep=1.0, k_ep=1.0, k_er=0.16), **overrides)
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> ClikRepulsiveParams:
-        """Parameters from a table such as ``[controller.strategy.clik_repulsive]``.
-
-        Keys are the attribute names, plus ``preset`` (``"paper_simulated"``
-        or ``"paper_real"``), which picks the base set the other keys
-        override. Values may be numbers or their text (``--set``
-        overrides); ``mode`` takes ``I``/``II``/``III`` or 1/2/3.
-
-        Args:
-            mapping: The overrides; empty for the defaults.
-
-        Returns:
-            The validated parameters.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value,
-                naming the dotted key (``controller.strategy.clik_repulsive.k_ep``).
-        """
-        known = {item.name for item in fields(cls)}
-        values: dict[str, Any] = {}
-        preset = "paper_simulated"
-        for key, raw in mapping.items():
-            dotted = f"{TABLE}.{key}"
-            if key == "preset":
-                if raw not in cls.PRESETS:
-                    raise ConfigError(dotted, f"one of {', '.join(cls.PRESETS)}")
-                preset = str(raw)
-            elif key not in known:
-                raise ConfigError(
-                    dotted, f"unknown key; known: {', '.join(sorted(known))}"
-                )
-            elif key == "mode":
-                values[key] = parse_mode(raw, dotted)
-            elif key == "use_surface_distance":
-                values[key] = parse_bool(raw, dotted)
-            else:
-                values[key] = parse_number(raw, dotted)
-        base = cls.paper_real if preset == "paper_real" else cls.paper_simulated
-        return base(**values)
 
 
 # ------------------------------------------------------------ the equations
@@ -513,6 +450,7 @@ class ClikRepulsive:
     """
 
     name: ClassVar[str] = "clik_repulsive"
+    Params: ClassVar[type[ClikRepulsiveParams]] = ClikRepulsiveParams
 
     def __init__(self, params: ClikRepulsiveParams | None = None) -> None:
         self.params = params if params is not None else ClikRepulsiveParams()
@@ -520,23 +458,6 @@ class ClikRepulsive:
         self._k = np.array([p.k_ep] * 3 + [p.k_er] * 3)
         self._limit_model: RobotModel | None = None
         self._limit = np.zeros(0)
-
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from ``[controller.strategy.clik_repulsive]`` and the mode.
-
-        Args:
-            params: Overrides (see :meth:`ClikRepulsiveParams.from_mapping`).
-            mode: ``"I"``, ``"II"`` or ``"III"``; overrides ``params``'s
-                ``mode`` when given.
-
-        Returns:
-            The strategy.
-
-        Raises:
-            protocol.config.ConfigError: Naming the key at fault.
-        """
-        return cls(with_mode(ClikRepulsiveParams.from_mapping(params), mode))
 
     def joint_speed_limit(self, model: RobotModel) -> Vector:
         """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""

@@ -171,9 +171,9 @@ Deviations:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Final, NamedTuple, Self
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import ClassVar, Final, NamedTuple
 
 import numpy as np
 
@@ -183,7 +183,7 @@ from controller.model import RobotModel
 from controller.self_collision import SelfCollision, SelfDistanceScene
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik_repulsive import Mode, saturate, task_error
-from controller.strategies.params import parse_bool, parse_mode, parse_number, with_mode
+from controller.strategies.params import require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -257,12 +257,6 @@ class ConstraintTasks(NamedTuple):
         )
 
 
-_TEXT_FIELDS: Final = frozenset(
-    {"mode", "sigma_bound", "moving_obstacles", "self_collision"}
-)
-_INT_FIELDS: Final = frozenset({"max_tasks"})
-
-
 @dataclass(frozen=True, slots=True)
 class ConfigurationControlParams:
     r"""Parameters of :class:`ConfigurationControl` (SI; weights dimensionless).
@@ -319,32 +313,12 @@ class ConfigurationControlParams:
     max_tasks: int = 16
 
     def __post_init__(self) -> None:
-        """Validate the values.
+        """Validate the values (the loader has checked their types).
 
         Raises:
             protocol.config.ConfigError: Naming the key at fault.
         """
-        object.__setattr__(self, "mode", parse_mode(self.mode, f"{TABLE}.mode"))
-        for item in fields(self):
-            name = item.name
-            value = getattr(self, name)
-            key = f"{TABLE}.{name}"
-            if name in _TEXT_FIELDS:
-                continue
-            if name in _INT_FIELDS:
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise ConfigError(key, f"an integer, got {value!r}")
-                continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(key, f"a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(key, f"finite, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        for name in ("moving_obstacles", "self_collision"):
-            if not isinstance(getattr(self, name), bool):
-                raise ConfigError(
-                    f"{TABLE}.{name}", f"true or false, got {getattr(self, name)!r}"
-                )
+        require_finite(self, TABLE)
         if self.sigma_bound not in SIGMA_BOUNDS:
             raise ConfigError(
                 f"{TABLE}.sigma_bound",
@@ -373,47 +347,6 @@ class ConfigurationControlParams:
             )
         if self.max_tasks < 1:
             raise ConfigError(f"{TABLE}.max_tasks", "must be >= 1")
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> ConfigurationControlParams:
-        """Parameters from ``[controller.strategy.configuration_control]``.
-
-        Keys are the attribute names. Values may be numbers or their text
-        (``--set`` overrides); ``mode`` takes ``I``/``II``/``III`` or 1/2/3.
-
-        Args:
-            mapping: The overrides; empty for the defaults.
-
-        Returns:
-            The validated parameters.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value,
-                naming the dotted key
-                (``controller.strategy.configuration_control.k``).
-        """
-        known = {item.name for item in fields(cls)}
-        values: dict[str, Any] = {}
-        for key, raw in mapping.items():
-            dotted = f"{TABLE}.{key}"
-            if key not in known:
-                raise ConfigError(
-                    dotted, f"unknown key; known: {', '.join(sorted(known))}"
-                )
-            if key == "mode":
-                values[key] = parse_mode(raw, dotted)
-            elif key in {"moving_obstacles", "self_collision"}:
-                values[key] = parse_bool(raw, dotted)
-            elif key == "sigma_bound":
-                values[key] = str(raw).strip().lower()
-            elif key in _INT_FIELDS:
-                number = parse_number(raw, dotted)
-                if not number.is_integer():
-                    raise ConfigError(dotted, f"an integer, got {raw!r}")
-                values[key] = int(number)
-            else:
-                values[key] = parse_number(raw, dotted)
-        return cls(**values)
 
 
 # ------------------------------------------------------------ the equations
@@ -705,6 +638,7 @@ class ConfigurationControl:
     """
 
     name: ClassVar[str] = "configuration_control"
+    Params: ClassVar[type[ConfigurationControlParams]] = ConfigurationControlParams
 
     def __init__(
         self,
@@ -721,23 +655,6 @@ class ConfigurationControl:
         self._limit_model: RobotModel | None = None
         self._limit = np.zeros(0)
         self._self_collision: SelfCollision | None = None
-
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from ``[controller.strategy.configuration_control]`` and the mode.
-
-        Args:
-            params: Overrides (see :meth:`ConfigurationControlParams.from_mapping`).
-            mode: ``"I"``, ``"II"`` or ``"III"``; overrides ``params``'s
-                ``mode`` when given.
-
-        Returns:
-            The strategy (without the self-collision hook).
-
-        Raises:
-            protocol.config.ConfigError: Naming the key at fault.
-        """
-        return cls(with_mode(ConfigurationControlParams.from_mapping(params), mode))
 
     def joint_speed_limit(self, model: RobotModel) -> Vector:
         """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""

@@ -184,9 +184,9 @@ Stateless: nothing is carried between steps.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Final, Self
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar, Final
 
 import numpy as np
 
@@ -202,7 +202,7 @@ from controller.strategies.clik_repulsive import (
     saturate,
     task_error,
 )
-from controller.strategies.params import parse_bool, parse_mode, parse_number, with_mode
+from controller.strategies.params import require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -267,25 +267,12 @@ class NullSpaceParams:
     one_sided: bool = True
 
     def __post_init__(self) -> None:
-        """Validate the values.
+        """Validate the values (the loader has checked their types).
 
         Raises:
             protocol.config.ConfigError: Naming the key at fault.
         """
-        object.__setattr__(self, "mode", parse_mode(self.mode, f"{TABLE}.mode"))
-        if not isinstance(self.one_sided, bool):
-            raise ConfigError(
-                f"{TABLE}.one_sided", f"true or false, got {self.one_sided!r}"
-            )
-        for item in fields(self):
-            if item.name in {"mode", "one_sided"}:
-                continue
-            value = getattr(self, item.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"{TABLE}.{item.name}", f"a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"{TABLE}.{item.name}", f"finite, got {value!r}")
-            object.__setattr__(self, item.name, float(value))
+        require_finite(self, TABLE)
         for name in ("epsilon", "theta_dot_max", "d_a", "epsilon_a"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"{TABLE}.{name}", "must be > 0")
@@ -296,37 +283,6 @@ class NullSpaceParams:
             raise ConfigError(f"{TABLE}.lambda_max_a", "must be >= 0")
         if not self.d_full < self.d_a:
             raise ConfigError(f"{TABLE}.d_full", f"must be < d_a = {self.d_a}")
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> NullSpaceParams:
-        """Parameters from the table ``[controller.strategy.null_space]``.
-
-        Args:
-            mapping: Overrides by attribute name; values may be numbers or
-                their text; ``mode`` takes ``I``/``II``/``III`` or 1/2/3.
-
-        Returns:
-            The validated parameters.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value,
-                naming the dotted key (``controller.strategy.null_space.k_ca``).
-        """
-        known = {item.name for item in fields(cls)}
-        values: dict[str, Any] = {}
-        for key, raw in mapping.items():
-            dotted = f"{TABLE}.{key}"
-            if key not in known:
-                raise ConfigError(
-                    dotted, f"unknown key; known: {', '.join(sorted(known))}"
-                )
-            if key == "mode":
-                values[key] = parse_mode(raw, dotted)
-            elif key == "one_sided":
-                values[key] = parse_bool(raw, dotted)
-            else:
-                values[key] = parse_number(raw, dotted)
-        return cls(**values)
 
 
 # ------------------------------------------------------------ the equations
@@ -451,6 +407,7 @@ class NullSpace:
     """
 
     name: ClassVar[str] = "null_space"
+    Params: ClassVar[type[NullSpaceParams]] = NullSpaceParams
 
     def __init__(self, params: NullSpaceParams | None = None) -> None:
         self.params = params if params is not None else NullSpaceParams()
@@ -459,23 +416,6 @@ class NullSpace:
         self._levels = [np.array(rows) for rows in mode_levels(p.mode)]
         self._limit_model: RobotModel | None = None
         self._limit = np.zeros(0)
-
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from ``[controller.strategy.null_space]`` and the mode.
-
-        Args:
-            params: Overrides (see :meth:`NullSpaceParams.from_mapping`).
-            mode: ``"I"``, ``"II"`` or ``"III"``; overrides ``params``'s
-                ``mode`` when given.
-
-        Returns:
-            The strategy.
-
-        Raises:
-            protocol.config.ConfigError: Naming the key at fault.
-        """
-        return cls(with_mode(NullSpaceParams.from_mapping(params), mode))
 
     def joint_speed_limit(self, model: RobotModel) -> Vector:
         """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""

@@ -136,10 +136,10 @@ Deviations:
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from collections.abc import Sequence
+from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any, ClassVar, Final, NamedTuple, Self
+from typing import ClassVar, Final, NamedTuple
 
 import numpy as np
 
@@ -163,7 +163,7 @@ from controller.strategies.clik_repulsive import (
     saturate,
     task_error,
 )
-from controller.strategies.params import parse_mode, parse_number, with_mode
+from controller.strategies.params import require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -256,27 +256,14 @@ class OrthogonalQpParams:
     memory_jump: float = 0.05
 
     def __post_init__(self) -> None:
-        """Validate the values.
+        """Validate the values (the loader has checked their types).
 
         Raises:
             protocol.config.ConfigError: Naming the key at fault.
         """
-        object.__setattr__(self, "mode", parse_mode(self.mode, f"{TABLE}.mode"))
-        for item in fields(self):
-            if item.name == "mode":
-                continue
-            value = getattr(self, item.name)
-            key = f"{TABLE}.{item.name}"
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(key, f"a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(key, f"finite, got {value!r}")
-            if item.name == "samples":
-                if value != int(value) or value < 1:
-                    raise ConfigError(key, f"an integer >= 1, got {value!r}")
-                object.__setattr__(self, item.name, int(value))
-            else:
-                object.__setattr__(self, item.name, float(value))
+        require_finite(self, TABLE)
+        if self.samples < 1:
+            raise ConfigError(f"{TABLE}.samples", f"must be >= 1, got {self.samples}")
         positive = (
             "epsilon",
             "theta_dot_max",
@@ -302,37 +289,6 @@ class OrthogonalQpParams:
             raise ConfigError(f"{TABLE}.d_full", f"must be < d_min = {self.d_min}")
         if not self.d_slow < self.d_min:
             raise ConfigError(f"{TABLE}.d_slow", f"must be < d_min = {self.d_min}")
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> OrthogonalQpParams:
-        """Parameters from the table ``[controller.strategy.orthogonal_qp]``.
-
-        Keys are the attribute names; values may be numbers or their text
-        (``--set`` overrides); ``mode`` takes ``I``/``II``/``III`` or 1/2/3.
-
-        Args:
-            mapping: The overrides; empty for the defaults.
-
-        Returns:
-            The validated parameters.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value,
-                naming the dotted key.
-        """
-        known = {item.name for item in fields(cls)}
-        values: dict[str, Any] = {}
-        for key, raw in mapping.items():
-            dotted = f"{TABLE}.{key}"
-            if key not in known:
-                raise ConfigError(
-                    dotted, f"unknown key; known: {', '.join(sorted(known))}"
-                )
-            if key == "mode":
-                values[key] = parse_mode(raw, dotted)
-            else:
-                values[key] = parse_number(raw, dotted)
-        return cls(**values)
 
 
 # ------------------------------------------------------------ the equations
@@ -648,6 +604,7 @@ class OrthogonalQp:
     """
 
     name: ClassVar[str] = "orthogonal_qp"
+    Params: ClassVar[type[OrthogonalQpParams]] = OrthogonalQpParams
 
     def __init__(self, params: OrthogonalQpParams | None = None) -> None:
         self.params = params if params is not None else OrthogonalQpParams()
@@ -662,23 +619,6 @@ class OrthogonalQp:
         self._prev_dt = 0.0
         self.last: OrthogonalQpDiagnostics | None = None
         """Diagnostics of the last step that avoided (``None`` before)."""
-
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from ``[controller.strategy.orthogonal_qp]`` and the mode.
-
-        Args:
-            params: Overrides (see :meth:`OrthogonalQpParams.from_mapping`).
-            mode: ``"I"``, ``"II"`` or ``"III"``; overrides ``params``'s
-                ``mode`` when given.
-
-        Returns:
-            The strategy.
-
-        Raises:
-            protocol.config.ConfigError: Naming the key at fault.
-        """
-        return cls(with_mode(OrthogonalQpParams.from_mapping(params), mode))
 
     def reset(self) -> None:
         """Forget the previous command (the only state between steps)."""

@@ -77,9 +77,9 @@ Stateless: nothing is carried between steps.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Final, Self
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar, Final
 
 import numpy as np
 
@@ -88,7 +88,7 @@ from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik_repulsive import Mode, dls_solve, saturate, task_error
-from controller.strategies.params import parse_mode, parse_number, with_mode
+from controller.strategies.params import require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -142,21 +142,12 @@ class PotentialFieldParams:
     rho_min: float = 5e-3
 
     def __post_init__(self) -> None:
-        """Validate the values.
+        """Validate the values (the loader has checked their types).
 
         Raises:
             protocol.config.ConfigError: Naming the key at fault.
         """
-        object.__setattr__(self, "mode", parse_mode(self.mode, f"{TABLE}.mode"))
-        for item in fields(self):
-            if item.name == "mode":
-                continue
-            value = getattr(self, item.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"{TABLE}.{item.name}", f"a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"{TABLE}.{item.name}", f"finite, got {value!r}")
-            object.__setattr__(self, item.name, float(value))
+        require_finite(self, TABLE)
         for name in ("epsilon", "theta_dot_max", "rho_0", "rho_min"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"{TABLE}.{name}", "must be > 0")
@@ -165,35 +156,6 @@ class PotentialFieldParams:
                 raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
         if not self.rho_min < self.rho_0:
             raise ConfigError(f"{TABLE}.rho_min", f"must be < rho_0 = {self.rho_0}")
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> PotentialFieldParams:
-        """Parameters from the table ``[controller.strategy.potential_field]``.
-
-        Args:
-            mapping: Overrides by attribute name; values may be numbers or
-                their text; ``mode`` takes ``I``/``II``/``III`` or 1/2/3.
-
-        Returns:
-            The validated parameters.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value,
-                naming the dotted key (``controller.strategy.potential_field.eta``).
-        """
-        known = {item.name for item in fields(cls)}
-        values: dict[str, Any] = {}
-        for key, raw in mapping.items():
-            dotted = f"{TABLE}.{key}"
-            if key not in known:
-                raise ConfigError(
-                    dotted, f"unknown key; known: {', '.join(sorted(known))}"
-                )
-            if key == "mode":
-                values[key] = parse_mode(raw, dotted)
-            else:
-                values[key] = parse_number(raw, dotted)
-        return cls(**values)
 
 
 # ------------------------------------------------------------ the equations
@@ -244,6 +206,7 @@ class PotentialField:
     """
 
     name: ClassVar[str] = "potential_field"
+    Params: ClassVar[type[PotentialFieldParams]] = PotentialFieldParams
 
     def __init__(self, params: PotentialFieldParams | None = None) -> None:
         self.params = params if params is not None else PotentialFieldParams()
@@ -252,23 +215,6 @@ class PotentialField:
         self._rows = _CONSTRAINED_ROWS[p.mode]
         self._limit_model: RobotModel | None = None
         self._limit = np.zeros(0)
-
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from ``[controller.strategy.potential_field]`` and the mode.
-
-        Args:
-            params: Overrides (see :meth:`PotentialFieldParams.from_mapping`).
-            mode: ``"I"``, ``"II"`` or ``"III"``; overrides ``params``'s
-                ``mode`` when given.
-
-        Returns:
-            The strategy.
-
-        Raises:
-            protocol.config.ConfigError: Naming the key at fault.
-        """
-        return cls(with_mode(PotentialFieldParams.from_mapping(params), mode))
 
     def joint_speed_limit(self, model: RobotModel) -> Vector:
         """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""

@@ -106,9 +106,9 @@ it. Frames: robot base frame; units SI.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar, Final, Self
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import ClassVar, Final
 
 import numpy as np
 
@@ -129,7 +129,7 @@ from controller.strategies.clik_repulsive import (
     saturate,
     task_error,
 )
-from controller.strategies.params import parse_bool, parse_mode, with_mode
+from controller.strategies.params import require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -197,34 +197,14 @@ class TaskSwitchingParams:
     self_collision: bool = True
 
     def __post_init__(self) -> None:
-        """Validate the values.
+        """Validate the values (the loader has checked their types).
 
         Raises:
             protocol.config.ConfigError: Naming the key at fault.
         """
-        object.__setattr__(self, "mode", parse_mode(self.mode, f"{TABLE}.mode"))
-        if not isinstance(self.self_collision, bool):
-            raise ConfigError(
-                f"{TABLE}.self_collision", f"true or false, got {self.self_collision!r}"
-            )
-        n = self.n
-        if (
-            isinstance(n, bool)
-            or not isinstance(n, int | float)
-            or n != int(n)
-            or n < 1
-        ):
-            raise ConfigError(f"{TABLE}.n", f"an integer >= 1, got {n!r}")
-        object.__setattr__(self, "n", int(n))
-        for item in fields(self):
-            if item.name in {"mode", "self_collision", "n"}:
-                continue
-            value = getattr(self, item.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ConfigError(f"{TABLE}.{item.name}", f"a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"{TABLE}.{item.name}", f"finite, got {value!r}")
-            object.__setattr__(self, item.name, float(value))
+        require_finite(self, TABLE)
+        if self.n < 1:
+            raise ConfigError(f"{TABLE}.n", f"must be >= 1, got {self.n}")
         for name in ("d_m", "d_m_self", "dd_rate", "epsilon", "theta_dot_max"):
             if not getattr(self, name) > 0.0:
                 raise ConfigError(f"{TABLE}.{name}", "must be > 0")
@@ -233,45 +213,6 @@ class TaskSwitchingParams:
                 raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
         if not 0.0 < self.lambda_cut < 1.0:
             raise ConfigError(f"{TABLE}.lambda_cut", "must be in (0, 1)")
-
-    @classmethod
-    def from_mapping(cls, mapping: Mapping[str, Any]) -> TaskSwitchingParams:
-        """Parameters from ``[controller.strategy.task_switching]``.
-
-        Keys are the attribute names. Values may be numbers or their text
-        (``--set`` overrides); ``mode`` takes I/II/III or 1/2/3,
-        ``self_collision`` true/false.
-
-        Args:
-            mapping: The overrides; empty for the defaults.
-
-        Returns:
-            The validated parameters.
-
-        Raises:
-            protocol.config.ConfigError: On an unknown key or a bad value,
-                naming the dotted key.
-        """
-        known = {item.name for item in fields(cls)}
-        values: dict[str, Any] = {}
-        for key, raw in mapping.items():
-            dotted = f"{TABLE}.{key}"
-            if key not in known:
-                raise ConfigError(
-                    dotted, f"unknown key; known: {', '.join(sorted(known))}"
-                )
-            if key == "mode":
-                values[key] = parse_mode(raw, dotted)
-            elif key == "self_collision":
-                values[key] = parse_bool(raw, dotted)
-            elif isinstance(raw, str):
-                try:
-                    values[key] = float(raw)
-                except ValueError:
-                    raise ConfigError(dotted, f"a number, got {raw!r}") from None
-            else:
-                values[key] = raw
-        return cls(**values)
 
 
 # ------------------------------------------------------------ equations
@@ -426,6 +367,7 @@ class TaskSwitching:
     """
 
     name: ClassVar[str] = "task_switching"
+    Params: ClassVar[type[TaskSwitchingParams]] = TaskSwitchingParams
 
     def __init__(self, params: TaskSwitchingParams | None = None) -> None:
         self.params = params if params is not None else TaskSwitchingParams()
@@ -437,22 +379,6 @@ class TaskSwitching:
         self._model: RobotModel | None = None
         self._limit = np.zeros(0)
         self._self: SelfCollision | None = None
-
-    @classmethod
-    def from_config(cls, params: Mapping[str, Any], *, mode: str | None = None) -> Self:
-        """Build from ``[controller.strategy.task_switching]`` and the mode.
-
-        Args:
-            params: Overrides (see :meth:`TaskSwitchingParams.from_mapping`).
-            mode: ``"I"``, ``"II"`` or ``"III"``; overrides ``params``'s mode.
-
-        Returns:
-            The strategy.
-
-        Raises:
-            protocol.config.ConfigError: Naming the key at fault.
-        """
-        return cls(with_mode(TaskSwitchingParams.from_mapping(params), mode))
 
     def reset(self) -> None:
         """Forget the model and its self-collision set (rebuilt on the next step)."""
