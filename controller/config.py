@@ -313,13 +313,13 @@ def load_config(
 def effective_config(config: ControllerConfig) -> dict[str, Any]:
     """The configuration in force, shaped as the TOML table that would give it.
 
-    The strategy is the table form: ``strategy = {name = ..., <name> = {...}}``
-    with every parameter (defaults filled in) but ``mode``, which is
-    ``controller.mode``. JSON-ready (None stays: TOML has no null).
+    The strategy is in the table form, ``strategy = {name = ..., <name> =
+    {...}}``, with every parameter (defaults filled in); the strategy's
+    ``mode`` is ``controller.mode``. JSON-ready (None stays: TOML has none).
     """
     table = to_table(config)
-    del table["strategy_params"]
-    params = to_table(config.strategy_params)
-    del params["mode"]
-    table["strategy"] = {"name": config.strategy, config.strategy: params}
+    table["strategy"] = {
+        "name": config.strategy,
+        config.strategy: to_table(config.strategy_params),
+    }
     return table

@@ -3,8 +3,9 @@
 Loading order, as in :mod:`robot_emulator.config`: the dataclass defaults, the
 ``[obstacle_feed]`` table of a deployment file (``deploy/config/*.toml``), the
 ``--set key=value`` items, then the named flags; one loader and one rule for
-every value (:mod:`protocol.config`; reference: ``docs/configuration.md``). Zenoh's own settings live in a json5 file
-(``zenoh_config``) or, by default, in :mod:`obstacle_feed.zenoh_config`.
+every value (:mod:`protocol.config`; reference: ``docs/configuration.md``).
+Zenoh's own settings live in a json5 file (``zenoh_config``) or, by default, in
+:mod:`obstacle_feed.zenoh_config`.
 """
 
 from __future__ import annotations

@@ -348,9 +348,10 @@ def load_config(
 
 
 def to_table(instance: Any) -> dict[str, Any]:
-    """A config dataclass as a JSON-ready table: tuples as lists, Enums by value.
+    """A config dataclass as a JSON-ready table of its keys.
 
-    Nested dataclasses become nested tables; None stays (JSON ``null``).
+    Tuples become lists, Enums their values, nested dataclasses tables; None
+    stays (JSON ``null``); fields marked :data:`NOT_A_KEY` are left out.
     """
 
     def plain(value: Any) -> Any:
@@ -363,7 +364,9 @@ def to_table(instance: Any) -> dict[str, Any]:
         return value
 
     return {
-        f.name: plain(getattr(instance, f.name)) for f in dataclasses.fields(instance)
+        f.name: plain(getattr(instance, f.name))
+        for f in dataclasses.fields(instance)
+        if f.metadata.get(NOT_A_KEY) is None
     }
 
 

@@ -31,10 +31,11 @@ from typing import Any
 
 import zenoh
 
+from protocol.config import project_version, to_table
 from protocol.keys import scene_key
 from protocol.robots import get_description
 from protocol.scenario import Scenario, ScenarioError, load_scenario
-from robot_emulator.config import DEFAULT_ROBOT, EmulatorConfig
+from robot_emulator.config import DEFAULT_ROBOT, TABLE, EmulatorConfig
 from robot_emulator.errors import EmulatorError
 from robot_emulator.obstacle_source import (
     FeedSource,
@@ -306,6 +307,8 @@ def run(
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     result = summary(server)
+    result["version"] = project_version()
+    result["config"] = {TABLE: to_table(config)}
     log.info("summary: %s", json.dumps(result, sort_keys=True))
     if config.summary_path:
         with open(config.summary_path, "w", encoding="utf-8") as fh:

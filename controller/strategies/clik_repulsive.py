@@ -96,7 +96,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Final
 
 import numpy as np
@@ -105,7 +105,7 @@ from controller.arrays import Matrix, Vector
 from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.params import Mode, require_finite
+from controller.strategies.params import MODE_FIELD, Mode, require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -168,7 +168,7 @@ class ClikRepulsiveParams:
             (true) or, as the paper, with the centre-to-axis ``d_o`` (false).
     """
 
-    mode: Mode = Mode.SIX_DOF
+    mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
     v_rep: float = 2.0
     k_ep: float = 10.0
     k_er: float = 30.0

@@ -172,7 +172,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Final, NamedTuple
 
 import numpy as np
@@ -183,7 +183,7 @@ from controller.model import RobotModel
 from controller.self_collision import SelfCollision, SelfDistanceScene
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik_repulsive import Mode, saturate, task_error
-from controller.strategies.params import require_finite
+from controller.strategies.params import MODE_FIELD, require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -291,7 +291,7 @@ class ConfigurationControlParams:
         max_tasks: Most collision tasks per step (closest first), >= 1.
     """
 
-    mode: Mode = Mode.SIX_DOF
+    mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
     k_pp: float = 10.0
     k_po: float = 30.0
     length: float = 0.5

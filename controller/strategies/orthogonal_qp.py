@@ -137,7 +137,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import ClassVar, Final, NamedTuple
 
@@ -163,7 +163,7 @@ from controller.strategies.clik_repulsive import (
     saturate,
     task_error,
 )
-from controller.strategies.params import require_finite
+from controller.strategies.params import MODE_FIELD, require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -232,7 +232,7 @@ class OrthogonalQpParams:
             still describes the current motion (Q_dir).
     """
 
-    mode: Mode = Mode.SIX_DOF
+    mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
     k_ep: float = 10.0
     k_er: float = 30.0
     epsilon: float = 1e-3

@@ -13,10 +13,11 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import fields
+from typing import Final
 
-from protocol.config import ConfigError
+from protocol.config import NOT_A_KEY, ConfigError
 
-__all__ = ["Mode", "require_finite"]
+__all__ = ["MODE_FIELD", "Mode", "require_finite"]
 
 
 class Mode(enum.StrEnum):
@@ -33,6 +34,10 @@ class Mode(enum.StrEnum):
     """§2.2, eqs. 9-10: position and rotation about the vertical axis."""
     FIXED_ORIENTATION = "III"
     """§2.3, eqs. 11-12: position only; no perturbation of the orientation."""
+
+
+MODE_FIELD: Final = {NOT_A_KEY: "controller.mode"}
+"""Metadata of every ``Params.mode``: set from ``controller.mode``, not a key."""
 
 
 def require_finite(params: object, table: str) -> None:

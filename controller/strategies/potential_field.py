@@ -78,7 +78,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Final
 
 import numpy as np
@@ -88,7 +88,7 @@ from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik_repulsive import Mode, dls_solve, saturate, task_error
-from controller.strategies.params import require_finite
+from controller.strategies.params import MODE_FIELD, require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -131,7 +131,7 @@ class PotentialFieldParams:
             ``0 < rho_min < rho_0``.
     """
 
-    mode: Mode = Mode.SIX_DOF
+    mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
     k_ep: float = 10.0
     k_er: float = 30.0
     epsilon: float = 1e-3

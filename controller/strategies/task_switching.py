@@ -107,7 +107,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar, Final
 
 import numpy as np
@@ -129,7 +129,7 @@ from controller.strategies.clik_repulsive import (
     saturate,
     task_error,
 )
-from controller.strategies.params import require_finite
+from controller.strategies.params import MODE_FIELD, require_finite
 from protocol.config import ConfigError
 
 __all__ = [
@@ -181,7 +181,7 @@ class TaskSwitchingParams:
         self_collision: Whether self pairs take part.
     """
 
-    mode: Mode = Mode.SIX_DOF
+    mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
     k_ep: float = 10.0
     k_er: float = 30.0
     w_n_bar: float = 1e-3
