@@ -10,8 +10,9 @@ the controller cannot hide behind shared code.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
+from typing import TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -19,11 +20,13 @@ import numpy.typing as npt
 from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.strategies.base import TaskReference
+from protocol.config import Layer, build
 from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E, RobotDescription
 from robot_emulator.kinematics import capsule_segments_in_base
 
 Array = npt.NDArray[np.float64]
+P = TypeVar("P")
 
 DT = 0.002
 HOME = np.array(UR5E.home_q)
@@ -215,3 +218,19 @@ def rotation_angle(r_a: Array, r_b: Array) -> float:
     """Angle of ``r_a^T r_b`` [rad]."""
     cos = (float(np.trace(r_a.T @ r_b)) - 1.0) / 2.0
     return math.acos(min(1.0, max(-1.0, cos)))
+
+
+def load_params(
+    params_type: type[P], name: str, table: Mapping[str, object], *, text: bool = False
+) -> P:
+    """A strategy's parameters through the one loader, as its TOML table.
+
+    Args:
+        params_type: The strategy's ``Params`` dataclass.
+        name: The strategy's name (errors name ``controller.strategy.<name>.<key>``).
+        table: The keys of ``[controller.strategy.<name>]``.
+        text: The values are command-line text (``--strategy-set``), not TOML's.
+    """
+    return build(
+        params_type, f"controller.strategy.{name}", [Layer("test", table, text)]
+    )

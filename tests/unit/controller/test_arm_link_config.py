@@ -24,14 +24,13 @@ def test_no_cell_no_link() -> None:
 
 def test_a_cell_and_an_arm_make_a_link() -> None:
     config = load_config(
-        None,
-        {
-            "cell_file": "two_arm_cell",
-            "arm": "right",
-            "arm_listen": "tcp/127.0.0.1:7450",
-            "arm_connect": "tcp/127.0.0.1:7451",
-            "avoid_arms": "false",
-        },
+        sets=[
+            ("cell_file", "two_arm_cell"),
+            ("arm", "right"),
+            ("arm_listen", "tcp/127.0.0.1:7450"),
+            ("arm_connect", "tcp/127.0.0.1:7451"),
+            ("avoid_arms", "false"),
+        ],
     )
     link = ArmLink.from_config(config, UR5E)
     assert link is not None

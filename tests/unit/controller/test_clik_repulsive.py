@@ -38,6 +38,7 @@ from tests.unit.controller.controller_cases import (
     ground_truth_clearance,
     hold,
     home_pose,
+    load_params,
     moving_sphere,
     rotation_angle,
     sphere,
@@ -72,19 +73,17 @@ def test_real_robot_gains_of_table_3() -> None:
     )
 
 
-def test_from_mapping_overrides_and_converts_text() -> None:
-    p = ClikRepulsiveParams.from_mapping(
-        {"k_ep": "2.5", "v_rep": 1, "mode": "ii", "use_surface_distance": "false"}
-    )
-    assert (p.k_ep, p.v_rep, p.mode, p.use_surface_distance) == (
-        2.5,
-        1.0,
-        Mode.SCHOENFLIES,
-        False,
-    )
-    assert ClikRepulsiveParams.from_mapping({}) == ClikRepulsiveParams()
-    real = ClikRepulsiveParams.from_mapping({"preset": "paper_real", "mode": 3})
-    assert (real.k_er, real.mode) == (0.16, Mode.FIXED_ORIENTATION)
+def _load(table: dict[str, object], *, text: bool = False) -> ClikRepulsiveParams:
+    return load_params(ClikRepulsiveParams, "clik_repulsive", table, text=text)
+
+
+def test_table_overrides_the_defaults_by_the_one_rule() -> None:
+    p = _load({"k_ep": "2.5", "v_rep": "1", "use_surface_distance": "false"}, text=True)
+    assert (p.k_ep, p.v_rep, p.use_surface_distance) == (2.5, 1.0, False)
+    assert isinstance(_load({"v_rep": 1}).v_rep, float)
+    assert _load({}) == ClikRepulsiveParams()
+    real = _load({"v_rep": 1.0, "k_ep": 1.0, "k_er": 0.16})
+    assert real == ClikRepulsiveParams.paper_real()
 
 
 @pytest.mark.parametrize(
@@ -99,32 +98,20 @@ def test_from_mapping_overrides_and_converts_text() -> None:
         ({"v_sup": 0.05}, "v_sup"),
         ({"d_full": 0.15}, "d_full"),
         ({"v_rep": math.nan}, "v_rep"),
-        ({"mode": "IV"}, "mode"),
-        ({"preset": "paper_fast"}, "preset"),
         ({"use_surface_distance": "maybe"}, "use_surface_distance"),
+        ({"use_surface_distance": 1}, "use_surface_distance"),
     ],
 )
-def test_from_mapping_names_the_key_at_fault(
-    table: dict[str, object], key: str
-) -> None:
+def test_a_bad_table_names_the_key_at_fault(table: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as caught:
-        ClikRepulsiveParams.from_mapping(table)
+        _load(table)
     assert caught.value.key == f"controller.strategy.clik_repulsive.{key}"
 
 
-def test_every_field_is_a_mapping_key() -> None:
-    names = {f.name for f in fields(ClikRepulsiveParams)}
+def test_every_field_but_the_mode_is_a_table_key() -> None:
+    names = {f.name for f in fields(ClikRepulsiveParams)} - {"mode"}
     table = {name: getattr(PARAMS, name) for name in names}
-    table["mode"] = "III"
-    assert ClikRepulsiveParams.from_mapping(table).mode is Mode.FIXED_ORIENTATION
-
-
-def test_from_config_mode_overrides_the_table() -> None:
-    strategy = ClikRepulsive.from_config({"mode": "I"}, mode="II")
-    assert strategy.params.mode is Mode.SCHOENFLIES
-    with pytest.raises(ConfigError) as caught:
-        ClikRepulsive.from_config({}, mode="V")
-    assert caught.value.key == "controller.mode"
+    assert _load(table) == PARAMS
 
 
 # ------------------------------------------------------------ eq. 2

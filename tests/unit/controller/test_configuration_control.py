@@ -44,6 +44,7 @@ from tests.unit.controller.controller_cases import (
     ground_truth_clearance,
     hold,
     home_pose,
+    load_params,
     rotation_angle,
     sphere,
 )
@@ -87,18 +88,19 @@ def _no_self(mode: Mode = Mode.SIX_DOF) -> ConfigurationControl:
 
 
 # ------------------------------------------------------------ parameters
-def test_from_mapping_overrides_and_converts_text() -> None:
-    p = ConfigurationControlParams.from_mapping(
-        {"k": "0.5", "max_tasks": "4", "mode": "iii", "moving_obstacles": "false"}
+def _load(
+    table: dict[str, object], *, text: bool = False
+) -> ConfigurationControlParams:
+    return load_params(
+        ConfigurationControlParams, "configuration_control", table, text=text
     )
-    assert (p.k, p.max_tasks, p.mode, p.moving_obstacles) == (
-        0.5,
-        4,
-        Mode.FIXED_ORIENTATION,
-        False,
-    )
-    assert ConfigurationControlParams.from_mapping({}) == PARAMS
-    assert ConfigurationControlParams.from_mapping({"sigma_bound": "Gerschgorin"}) == (
+
+
+def test_table_overrides_the_defaults_by_the_one_rule() -> None:
+    p = _load({"k": "0.5", "max_tasks": "4", "moving_obstacles": "false"}, text=True)
+    assert (p.k, p.max_tasks, p.moving_obstacles) == (0.5, 4, False)
+    assert _load({}) == PARAMS
+    assert _load({"sigma_bound": "gerschgorin"}) == (
         replace(PARAMS, sigma_bound="gerschgorin")
     )
 
@@ -119,32 +121,24 @@ def test_from_mapping_overrides_and_converts_text() -> None:
         ({"c_v": 0.0}, "w_v_min"),
         ({"max_tasks": 0}, "max_tasks"),
         ({"max_tasks": 2.5}, "max_tasks"),
+        ({"max_tasks": 4.0}, "max_tasks"),
         ({"w_c_max": math.inf}, "w_c_max"),
-        ({"mode": "IV"}, "mode"),
         ({"sigma_bound": "svd"}, "sigma_bound"),
+        ({"sigma_bound": "Gerschgorin"}, "sigma_bound"),
         ({"self_collision": "perhaps"}, "self_collision"),
     ],
 )
-def test_from_mapping_names_the_key_at_fault(
-    table: dict[str, object], key: str
-) -> None:
+def test_a_bad_table_names_the_key_at_fault(table: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as caught:
-        ConfigurationControlParams.from_mapping(table)
+        _load(table)
     assert caught.value.key == f"{TABLE}.{key}"
 
 
-def test_every_field_is_a_mapping_key() -> None:
-    table = {f.name: getattr(PARAMS, f.name) for f in fields(PARAMS)}
-    table["mode"] = "II"
-    assert ConfigurationControlParams.from_mapping(table).mode is Mode.SCHOENFLIES
-
-
-def test_from_config_mode_overrides_the_table() -> None:
-    strategy = ConfigurationControl.from_config({"mode": "I"}, mode="III")
-    assert strategy.params.mode is Mode.FIXED_ORIENTATION
-    with pytest.raises(ConfigError) as caught:
-        ConfigurationControl.from_config({}, mode="V")
-    assert caught.value.key == "controller.mode"
+def test_every_field_but_the_mode_is_a_table_key() -> None:
+    table = {
+        f.name: getattr(PARAMS, f.name) for f in fields(PARAMS) if f.name != "mode"
+    }
+    assert _load(table) == PARAMS
 
 
 # ------------------------------------------------------------ eq. 37

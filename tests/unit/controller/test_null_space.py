@@ -33,6 +33,7 @@ from tests.unit.controller.controller_cases import (
     Array,
     ground_truth_clearance,
     home_pose,
+    load_params,
     rotation_angle,
     sphere,
     straight_line,
@@ -59,11 +60,10 @@ def test_defaults_and_text_overrides() -> None:
     p = NullSpaceParams()
     assert (p.k_ep, p.k_er, p.epsilon, p.lambda_max) == (10.0, 30.0, 1e-3, 1e-3)
     assert (p.d_a, p.d_full, p.mode, p.one_sided) == (0.15, 0.05, Mode.SIX_DOF, True)
-    q = NullSpaceParams.from_mapping({"k_ca": "4", "mode": "3", "one_sided": "false"})
-    assert (q.k_ca, q.mode, q.one_sided) == (4.0, Mode.FIXED_ORIENTATION, False)
-    assert (
-        NullSpace.from_config({"mode": "I"}, mode="II").params.mode is Mode.SCHOENFLIES
+    q = load_params(
+        NullSpaceParams, "null_space", {"k_ca": "4", "one_sided": "false"}, text=True
     )
+    assert (q.k_ca, q.one_sided) == (4.0, False)
 
 
 @pytest.mark.parametrize(
@@ -77,20 +77,13 @@ def test_defaults_and_text_overrides() -> None:
         ({"k_ca": True}, "k_ca"),
         ({"epsilon_a": math.inf}, "epsilon_a"),
         ({"lambda_max_a": -0.1}, "lambda_max_a"),
-        ({"mode": "IV"}, "mode"),
         ({"one_sided": "maybe"}, "one_sided"),
     ],
 )
 def test_bad_parameters_name_the_key(mapping: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as caught:
-        NullSpaceParams.from_mapping(mapping)
+        load_params(NullSpaceParams, "null_space", mapping)
     assert caught.value.key == f"controller.strategy.null_space.{key}"
-
-
-def test_bad_mode_argument_names_controller_mode() -> None:
-    with pytest.raises(ConfigError) as caught:
-        NullSpace.from_config({}, mode="IV")
-    assert caught.value.key == "controller.mode"
 
 
 # ------------------------------------------------------------ the equations

@@ -54,6 +54,7 @@ from tests.unit.controller.controller_cases import (
     ground_truth_clearance,
     hold,
     home_pose,
+    load_params,
     sphere,
     straight_line,
 )
@@ -358,27 +359,23 @@ def test_parameters_are_validated_naming_the_key() -> None:
         ({"telepathy": 1}, "telepathy"),
         ({"mu": 0}, "mu"),
         ({"samples": 2.5}, "samples"),
+        ({"samples": 8.0}, "samples"),
         ({"samples": 0}, "samples"),
         ({"v_avoid": "fast"}, "v_avoid"),
         ({"k_w": True}, "k_w"),
         ({"d_full": 0.2}, "d_full"),
-        ({"mode": "IV"}, "mode"),
         ({"b": math.inf}, "b"),
     ]
     for mapping, key in cases:
         with pytest.raises(ConfigError) as caught:
-            OrthogonalQp.from_config(mapping)
+            load_params(OrthogonalQpParams, "orthogonal_qp", mapping)
         assert caught.value.key == f"{table}.{key}"
-    params = OrthogonalQpParams.from_mapping(
-        {"samples": "8", "mode": 3, "d_min": "0.2"}
+    params = load_params(
+        OrthogonalQpParams, "orthogonal_qp", {"samples": "8", "d_min": "0.2"}, text=True
     )
     assert params.samples == 8
     assert isinstance(params.samples, int)
-    assert params.mode.value == "III"
-    assert OrthogonalQp.from_config({}, mode="II").params.mode.value == "II"
-    with pytest.raises(ConfigError) as caught:
-        OrthogonalQp.from_config({}, mode="V")
-    assert caught.value.key == "controller.mode"
+    assert params.d_min == 0.2
 
 
 # ------------------------------------------------------------ the strategy
@@ -443,7 +440,7 @@ def test_redundant_arm_keeps_the_task_where_self_motion_allows() -> None:
     out /= np.linalg.norm(out)
     scene = compute_scene(model, [sphere(elbow + out * (0.06 + 0.05 + 0.1))])
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    strategy = OrthogonalQp.from_config({"d_min": 0.15})
+    strategy = OrthogonalQp(OrthogonalQpParams(d_min=0.15))
     result = strategy.step(kin, reference, scene, DT)
     last = strategy.last
     assert last is not None

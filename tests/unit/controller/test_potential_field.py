@@ -29,6 +29,7 @@ from tests.unit.controller.controller_cases import (
     ground_truth_clearance,
     hold,
     home_pose,
+    load_params,
     sphere,
     straight_line,
 )
@@ -52,11 +53,8 @@ def _under_wrist(drop: float = 0.2) -> Array:
 def test_defaults_and_overrides() -> None:
     p = PotentialFieldParams()
     assert (p.k_ep, p.k_er, p.rho_0, p.mode) == (10.0, 30.0, 0.15, Mode.SIX_DOF)
-    q = PotentialFieldParams.from_mapping({"eta": "1e-3", "mode": "ii"})
-    assert (q.eta, q.mode) == (1e-3, Mode.SCHOENFLIES)
-    assert PotentialField.from_config({}, mode="III").params.mode is (
-        Mode.FIXED_ORIENTATION
-    )
+    q = load_params(PotentialFieldParams, "potential_field", {"eta": "1e-3"}, text=True)
+    assert q.eta == 1e-3
 
 
 @pytest.mark.parametrize(
@@ -68,12 +66,11 @@ def test_defaults_and_overrides() -> None:
         ({"rho_0": 0.0}, "rho_0"),
         ({"rho_min": 0.2}, "rho_min"),
         ({"k_ep": math.nan}, "k_ep"),
-        ({"mode": "V"}, "mode"),
     ],
 )
 def test_bad_parameters_name_the_key(mapping: dict[str, object], key: str) -> None:
     with pytest.raises(ConfigError) as caught:
-        PotentialFieldParams.from_mapping(mapping)
+        load_params(PotentialFieldParams, "potential_field", mapping)
     assert caught.value.key == f"controller.strategy.potential_field.{key}"
 
 

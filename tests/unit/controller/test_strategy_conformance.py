@@ -4,12 +4,13 @@ Parametrised over ``REGISTRY``: a strategy added to the registry is held to
 these checks without touching this file. The checks that move an arm run on
 every robot description in ``ROBOTS``: the 6-joint UR5e and the 7-joint
 (redundant) KUKA LBR iiwa 7 R800. Each is built with its defaults
-(``from_config({})``). Strategy-specific behaviour belongs in
+(``cls()``). Strategy-specific behaviour belongs in
 ``test_<strategy>.py``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -24,6 +25,7 @@ from controller.model import RobotModel
 from controller.simulate import simulate
 from controller.strategies import REGISTRY, build_strategy
 from controller.strategies.base import AvoidanceStrategy, KinematicState
+from controller.strategies.params import Mode
 from protocol.config import ConfigError
 from protocol.robots import IIWA7, UR5E, RobotDescription
 from robot_emulator.kinematics import link_transforms
@@ -53,7 +55,7 @@ obstacle_offsets = arrays(np.float64, (3,), elements=st.floats(-0.3, 0.3))
 
 
 def _build(cls: type[AvoidanceStrategy]) -> AvoidanceStrategy:
-    return cls.from_config({})
+    return cls()
 
 
 def _state(q: Array, model: RobotModel = MODEL) -> KinematicState:
@@ -84,6 +86,34 @@ def test_unknown_strategy_is_a_config_error() -> None:
     with pytest.raises(ConfigError) as caught:
         build_strategy("telepathy")
     assert caught.value.key == "controller.strategy"
+
+
+def test_the_mode_is_the_deployments_and_not_a_table_key(
+    strategy_class: type[AvoidanceStrategy],
+) -> None:
+    name = strategy_class.name
+    assert strategy_class().params.mode is Mode.SIX_DOF
+    assert build_strategy(name, mode="II").params.mode is Mode.SCHOENFLIES
+    assert build_strategy(name, mode=Mode.FIXED_ORIENTATION).params.mode is (
+        Mode.FIXED_ORIENTATION
+    )
+    with pytest.raises(ConfigError) as caught:
+        build_strategy(name, mode="V")
+    assert caught.value.key == "controller.mode"
+    with pytest.raises(ConfigError) as caught:
+        build_strategy(name, params={"mode": "II"})
+    assert caught.value.key == f"controller.strategy.{name}.mode"
+    assert "controller.mode" in caught.value.reason
+
+
+def test_params_are_a_frozen_dataclass_of_the_strategy(
+    strategy_class: type[AvoidanceStrategy],
+) -> None:
+    params = strategy_class().params
+    assert type(params) is strategy_class.Params
+    assert dataclasses.is_dataclass(params)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        params.mode = Mode.SCHOENFLIES
 
 
 @pytest.mark.parametrize("robot", ROBOTS, ids=lambda robot: robot.name)

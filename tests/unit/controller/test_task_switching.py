@@ -30,6 +30,7 @@ from tests.unit.controller.controller_cases import (
     DT,
     Array,
     ground_truth_clearance,
+    load_params,
     sphere,
     straight_line,
 )
@@ -159,16 +160,13 @@ def test_defaults_and_text_overrides() -> None:
     p = TaskSwitchingParams()
     assert p.n == 5  # the slides
     assert (p.mode, p.self_collision) == (Mode.SIX_DOF, True)
-    q = TaskSwitchingParams.from_mapping(
-        {"n": "3", "d_m": "0.04", "mode": "iii", "self_collision": "false"}
+    q = load_params(
+        TaskSwitchingParams,
+        "task_switching",
+        {"n": "3", "d_m": "0.04", "self_collision": "false"},
+        text=True,
     )
-    assert (q.n, q.d_m, q.mode, q.self_collision) == (
-        3,
-        0.04,
-        Mode.FIXED_ORIENTATION,
-        False,
-    )
-    assert TaskSwitching.from_config({}, mode="II").params.mode is Mode.SCHOENFLIES
+    assert (q.n, q.d_m, q.self_collision) == (3, 0.04, False)
 
 
 @pytest.mark.parametrize(
@@ -186,21 +184,14 @@ def test_defaults_and_text_overrides() -> None:
         ("k_recover", -1.0),
         ("w_n_bar", math.nan),
         ("epsilon", "soon"),
-        ("mode", "IV"),
         ("self_collision", "maybe"),
         ("telepathy", 1),
     ],
 )
 def test_bad_parameters_name_the_key(key: str, value: object) -> None:
     with pytest.raises(ConfigError) as caught:
-        TaskSwitching.from_config({key: value})
+        load_params(TaskSwitchingParams, "task_switching", {key: value})
     assert caught.value.key == f"controller.strategy.task_switching.{key}"
-
-
-def test_bad_mode_argument_names_controller_mode() -> None:
-    with pytest.raises(ConfigError) as caught:
-        TaskSwitching.from_config({}, mode="V")
-    assert caught.value.key == "controller.mode"
 
 
 # ------------------------------------------------------------ the strategy
@@ -317,11 +308,14 @@ def test_the_closest_approaching_pair_acts_not_a_closer_receding_one() -> None:
     assert result.d_min == pytest.approx(scene.d_min)  # obstacle 1's pair
 
 
-@pytest.mark.parametrize(("mode", "rows"), [("II", slice(3, 5)), ("III", slice(3, 6))])
+@pytest.mark.parametrize(
+    ("mode", "rows"),
+    [(Mode.SCHOENFLIES, slice(3, 5)), (Mode.FIXED_ORIENTATION, slice(3, 6))],
+)
 def test_modes_ii_and_iii_leave_the_orientation_rates_nominal(
-    mode: str, rows: slice
+    mode: Mode, rows: slice
 ) -> None:
-    strategy = TaskSwitching.from_config({"self_collision": False}, mode=mode)
+    strategy = TaskSwitching(TaskSwitchingParams(mode=mode, self_collision=False))
     kin = _state(Q0 + 0.05)
     centre = kin.p + np.array([0.02, 0.0, -(0.045 + 0.05 + 0.03)])
     scene = compute_scene(MODEL, [sphere(centre)])
@@ -333,7 +327,7 @@ def test_modes_ii_and_iii_leave_the_orientation_rates_nominal(
     )
     assert not np.allclose(result.qd, result.qd_nominal)
     # Mode I may change them.
-    free = TaskSwitching.from_config({"self_collision": False}, mode="I")
+    free = TaskSwitching(TaskSwitchingParams(self_collision=False))
     result_i = free.step(kin, _approach(kin, centre, 0.1), scene, DT)
     assert not np.allclose(
         kin.J[3:] @ result_i.qd, kin.J[3:] @ result_i.qd_nominal, atol=1e-6

@@ -33,7 +33,9 @@ def test_toml_table_then_overrides(tmp_path: Path) -> None:
         'connect = ["tcp/127.0.0.1:7501", "tcp/127.0.0.1:7502"]\n'
         "lowlatency = false\nduration_s = 0\n"
     )
-    config = load_config(path, {"rate_hz": "50", "cell": "bench", "start_at_ns": "123"})
+    config = load_config(
+        path, {"cell": "bench"}, sets=[("rate_hz", "50"), ("start_at_ns", "123")]
+    )
     assert config.scenario == "case3"
     assert config.rate_hz == 50.0
     assert config.listen == ("tcp/127.0.0.1:7500",)
@@ -46,14 +48,14 @@ def test_toml_table_then_overrides(tmp_path: Path) -> None:
 
 def test_set_strings_are_converted() -> None:
     config = load_config(
-        overrides={
-            "listen": "tcp/127.0.0.1:1, tcp/127.0.0.1:2",
-            "connect": "none",
-            "lowlatency": "0",
-            "spin_us": "300",
-            "duration_s": "2.5",
-            "zenoh_config": "deploy/zenoh/peer.json5",
-        }
+        sets=[
+            ("listen", "tcp/127.0.0.1:1, tcp/127.0.0.1:2"),
+            ("connect", "none"),
+            ("lowlatency", "false"),
+            ("spin_us", "300"),
+            ("duration_s", "2.5"),
+            ("zenoh_config", "deploy/zenoh/peer.json5"),
+        ]
     )
     assert config.listen == ("tcp/127.0.0.1:1", "tcp/127.0.0.1:2")
     assert config.connect is None
@@ -72,26 +74,27 @@ def test_file_without_the_table_keeps_defaults(tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("overrides", "key", "reason"),
     [
-        ({"rate_hz": "0.5"}, "obstacle_feed.rate_hz", "[1, 500]"),
+        ({"rate_hz": 0.5}, "obstacle_feed.rate_hz", "[1, 500]"),
         ({"rate_hz": 501}, "obstacle_feed.rate_hz", "[1, 500]"),
-        ({"rate_hz": "fast"}, "obstacle_feed.rate_hz", "cannot read"),
-        ({"rate_hz": True}, "obstacle_feed.rate_hz", "must be"),
+        ({"rate_hz": "fast"}, "obstacle_feed.rate_hz", "cannot read 'fast' as float"),
+        ({"rate_hz": True}, "obstacle_feed.rate_hz", "cannot read true as float"),
         ({"start_at_ns": -1}, "obstacle_feed.start_at_ns", ">= 0"),
-        ({"start_at_ns": 1.5}, "obstacle_feed.start_at_ns", "must be int"),
+        ({"start_at_ns": 1.5}, "obstacle_feed.start_at_ns", "as int"),
         ({"duration_s": -1.0}, "obstacle_feed.duration_s", ">= 0"),
-        ({"listen": "127.0.0.1:7447"}, "obstacle_feed.listen", "<proto>/<address>"),
-        ({"connect": ["tcp/127.0.0.1:1", 3]}, "obstacle_feed.connect", "endpoint"),
+        ({"listen": ("127.0.0.1:7447",)}, "obstacle_feed.listen", "<proto>/<address>"),
+        ({"listen": "tcp/127.0.0.1:7447"}, "obstacle_feed.listen", "as list of str"),
+        ({"connect": ["tcp/127.0.0.1:1", 3]}, "obstacle_feed.connect", "list of str"),
         ({"listen": []}, "obstacle_feed.listen", "no link"),
         ({"cell": "a/b"}, "obstacle_feed.cell", "plain key chunk"),
         ({"scenario": ""}, "obstacle_feed.scenario", "empty"),
         ({"lease_s": 0.01}, "obstacle_feed.lease_s", ">= 0.1"),
         ({"spin_us": -1}, "obstacle_feed.spin_us", ">= 0"),
         ({"status_interval_s": -1.0}, "obstacle_feed.status_interval_s", ">= 0"),
-        ({"lowlatency": "maybe"}, "obstacle_feed.lowlatency", "cannot read"),
-        ({"lowlatency": 1}, "obstacle_feed.lowlatency", "must be bool"),
+        ({"lowlatency": "false"}, "obstacle_feed.lowlatency", "as bool"),
+        ({"lowlatency": 1}, "obstacle_feed.lowlatency", "as bool"),
         ({"cell": None}, "obstacle_feed.cell", "must not be none"),
-        ({"scenario": 3}, "obstacle_feed.scenario", "must be str"),
-        ({"rate": 100}, "obstacle_feed.rate", "unknown key"),
+        ({"scenario": 3}, "obstacle_feed.scenario", "cannot read 3 as str"),
+        ({"rate": 100}, "obstacle_feed.rate", "unknown key 'rate'"),
     ],
 )
 def test_invalid_values_name_the_key(
@@ -102,6 +105,26 @@ def test_invalid_values_name_the_key(
     assert info.value.key == key
     assert reason in str(info.value)
     assert isinstance(info.value, FeedError)
+
+
+@pytest.mark.parametrize(
+    ("item", "key", "reason"),
+    [
+        (("rate_hz", "fast"), "obstacle_feed.rate_hz", "cannot read 'fast' as float"),
+        (("rate_hz", ".5"), "obstacle_feed.rate_hz", "cannot read '.5' as float"),
+        (("lowlatency", "1"), "obstacle_feed.lowlatency", "as bool (true or false)"),
+        (("lowlatency", "yes"), "obstacle_feed.lowlatency", "as bool (true or false)"),
+        (("spin_us", "2.5"), "obstacle_feed.spin_us", "cannot read '2.5' as int"),
+    ],
+)
+def test_set_text_is_read_as_toml_and_errors_say_set(
+    item: tuple[str, str], key: str, reason: str
+) -> None:
+    with pytest.raises(ConfigError) as info:
+        load_config(sets=[item])
+    assert info.value.key == key
+    assert reason in str(info.value)
+    assert "(--set)" in str(info.value)
 
 
 def test_listen_may_be_empty_when_connecting() -> None:
