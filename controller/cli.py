@@ -7,7 +7,7 @@ import logging
 from collections.abc import Sequence
 
 from controller import app, ideal
-from controller.config import MODES, load_config
+from controller.config import MODES, ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.strategies import REGISTRY
 from protocol.config import (
@@ -18,7 +18,7 @@ from protocol.config import (
 )
 from protocol.scenario import ScenarioError
 
-__all__ = ["main"]
+__all__ = ["config_from_args", "main"]
 
 log = logging.getLogger("controller")
 
@@ -110,14 +110,12 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the controller; returns the exit code (0 ok, 1 error, 2 usage)."""
-    parser = _parser()
-    args = parser.parse_args(argv)
-    if args.list_strategies:
-        print("\n".join(sorted(REGISTRY)))  # noqa: T201 (the output asked for)
-        return 0
-    configure_logging(args.log_level)
+def config_from_args(args: argparse.Namespace) -> ControllerConfig:
+    """The configuration the parsed command line asks for.
+
+    Raises:
+        ConfigError: Naming the key at fault and where it came from.
+    """
     flags = {
         "robot_host": args.robot_host,
         "rtde_port": args.rtde_port,
@@ -139,10 +137,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         "arm_connect": tuple(args.arm_connect) if args.arm_connect else None,
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
+    return load_config(
+        args.config, overrides, sets=args.set, strategy_sets=args.strategy_set
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the controller; returns the exit code (0 ok, 1 error, 2 usage)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.list_strategies:
+        print("\n".join(sorted(REGISTRY)))  # noqa: T201 (the output asked for)
+        return 0
+    configure_logging(args.log_level)
     try:
-        config = load_config(
-            args.config, overrides, sets=args.set, strategy_sets=args.strategy_set
-        )
+        config = config_from_args(args)
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
