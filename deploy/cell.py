@@ -278,8 +278,7 @@ def merge_cell(run_dir: Path, cell: Cell) -> dict[str, Any]:
     """Per arm: ground truth (incl. arm-arm), goal, latency; and the cell's worst.
 
     Returns:
-        ``arms`` (one entry per arm, with its processes' effective
-        ``config`` by table and the ``version``), ``min_arm_clearance_m`` (the least over
+        ``arms`` (one entry per arm), ``min_arm_clearance_m`` (the least over
         the arms' emulators), ``arm_contacts`` (the most episodes any
         emulator counted: each sees the same contacts from its side),
         ``contacts`` (all contacts, any obstacle) and ``goals_reached``.
@@ -313,7 +312,7 @@ def merge_cell(run_dir: Path, cell: Cell) -> dict[str, Any]:
             "peer_truth": emu.get("peer_truth"),
             "protective_stop": emu.get("protective_stop"),
             "robot_at_rest_at_exit": emu.get("at_rest"),
-            "version": ctl.get("version"),
+            "version": ctl.get("version"),  # and the processes' effective config:
             "config": {**ctl.get("config", {}), **emu.get("config", {})},
         }
     values = [a["min_arm_clearance_m"] for a in arms.values()]
