@@ -169,8 +169,6 @@ def _convert(value: Any, kind: Any) -> Any:
         if optional:
             return None
         raise _MismatchError
-    if base is Any:
-        return value
     if base is bool:
         if isinstance(value, bool):
             return value
@@ -350,13 +348,11 @@ def load_config(
 def to_table(instance: Any) -> dict[str, Any]:
     """A config dataclass as a JSON-ready table of its keys.
 
-    Tuples become lists, Enums their values, nested dataclasses tables; None
-    stays (JSON ``null``); fields marked :data:`NOT_A_KEY` are left out.
+    Tuples become lists, Enums their values; None stays (JSON ``null``);
+    fields marked :data:`NOT_A_KEY` are left out.
     """
 
     def plain(value: Any) -> Any:
-        if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            return to_table(value)
         if isinstance(value, enum.Enum):
             return value.value
         if isinstance(value, tuple | list):

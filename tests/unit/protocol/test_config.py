@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import enum
+import importlib.metadata
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -106,6 +107,12 @@ def test_a_typed_value_of_the_wrong_type_names_key_and_source(
     assert reason in caught.value.reason
     assert caught.value.source == "file.toml"
     assert str(caught.value).endswith("(file.toml)")
+
+
+def test_a_fixed_length_list_takes_exactly_its_items() -> None:
+    assert _typed(version=[5, 11, 1, 108318]).version == (5, 11, 1, 108318)
+    with pytest.raises(ConfigError, match="as list of 4 int"):
+        _typed(version=[5, 11, 1, 1.5])
 
 
 def test_an_enum_takes_its_value_or_name_in_any_case() -> None:
@@ -233,6 +240,23 @@ def test_a_post_init_error_gets_the_source_of_the_key() -> None:
     assert str(caught.value) == "sample.count: must be >= 0 (--set)"
 
 
+def test_a_post_init_error_on_a_default_has_no_source() -> None:
+    @dataclass(frozen=True)
+    class Pair:
+        low: float = 0.0
+        high: float = 1.0
+
+        def __post_init__(self) -> None:
+            if not self.low < self.high:
+                raise ConfigError("pair.high", "must be > low")
+
+    with pytest.raises(ConfigError) as caught:
+        build(Pair, "pair", [Layer("--set", {"low": "2"}, text=True)])
+    assert caught.value.key == "pair.high"
+    assert caught.value.source is None
+    assert str(caught.value) == "pair.high: must be > low"
+
+
 def test_load_config_reads_the_table_of_a_file_then_set_then_flags(
     tmp_path: Path,
 ) -> None:
@@ -286,5 +310,13 @@ def test_describe_names_types_as_the_reference_does() -> None:
     assert describe(Colour) == "one of r, g"
 
 
-def test_project_version_is_the_installed_distributions() -> None:
-    assert project_version() not in ("", "unknown")
+def test_project_version_is_the_installed_distributions(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    assert project_version() == importlib.metadata.version("swerve")
+
+    def not_installed(name: str) -> str:
+        raise importlib.metadata.PackageNotFoundError(name)
+
+    monkeypatch.setattr(importlib.metadata, "version", not_installed)
+    assert project_version() == "unknown"
