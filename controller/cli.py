@@ -7,18 +7,18 @@ import logging
 from collections.abc import Sequence
 
 from controller import app, ideal
-from controller.config import MODES, load_config
+from controller.config import MODES, ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.strategies import REGISTRY
 from protocol.config import (
     ConfigError,
     add_config_arguments,
     configure_logging,
-    overrides_from,
+    setting,
 )
 from protocol.scenario import ScenarioError
 
-__all__ = ["main"]
+__all__ = ["config_from_args", "main"]
 
 log = logging.getLogger("controller")
 
@@ -28,6 +28,8 @@ examples:
   python -m controller --robot-host 192.168.1.10 --scenario case3   # a real UR arm
   python -m controller --transport udp --udp-port 30004   # the emulator's UDP option
   python -m controller --set stale_after_s=0.05 --set command_acceleration=10
+  python -m controller --strategy null_space --strategy-set k_ca=5
+  python -m controller --config local.toml --set strategy.clik_repulsive.v_rep=1.5
 
 The controller sends the swerve_control program to the robot's port 30003 if it
 is not running, drives it one command per received state, and on exit (end of
@@ -51,6 +53,15 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="NAME|FILE", help="case1, case2, case3, …")
     p.add_argument("--mode", choices=MODES, help="avoidance mode of the paper (I)")
     p.add_argument("--strategy", help="avoidance strategy (clik_repulsive)")
+    p.add_argument(
+        "--strategy-set",
+        action="append",
+        type=setting,
+        default=[],
+        metavar="KEY=VALUE",
+        help="set a parameter of the active strategy, the value read as TOML, "
+        "e.g. --strategy-set v_rep=1.5 (repeatable; = --set strategy.<name>.KEY)",
+    )
     p.add_argument("--duration", type=float, help="run length [s]")
     p.add_argument("--start-at-ns", type=int, help="shared scenario start (time_ns)")
     p.add_argument(
@@ -99,15 +110,12 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the controller; returns the exit code (0 ok, 1 error, 2 usage)."""
-    parser = _parser()
-    args = parser.parse_args(argv)
-    if args.list_strategies:
-        print("\n".join(sorted(REGISTRY)))  # noqa: T201 (the output asked for)
-        return 0
-    configure_logging(args.log_level)
-    overrides = overrides_from(parser, args)
+def config_from_args(args: argparse.Namespace) -> ControllerConfig:
+    """The configuration the parsed command line asks for.
+
+    Raises:
+        ConfigError: Naming the key at fault and where it came from.
+    """
     flags = {
         "robot_host": args.robot_host,
         "rtde_port": args.rtde_port,
@@ -128,9 +136,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         "arm_listen": tuple(args.arm_listen) if args.arm_listen else None,
         "arm_connect": tuple(args.arm_connect) if args.arm_connect else None,
     }
-    overrides.update({k: v for k, v in flags.items() if v is not None})
+    overrides = {k: v for k, v in flags.items() if v is not None}
+    return load_config(
+        args.config, overrides, sets=args.set, strategy_sets=args.strategy_set
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the controller; returns the exit code (0 ok, 1 error, 2 usage)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.list_strategies:
+        print("\n".join(sorted(REGISTRY)))  # noqa: T201 (the output asked for)
+        return 0
+    configure_logging(args.log_level)
     try:
-        config = load_config(args.config, overrides)
+        config = config_from_args(args)
     except ConfigError as exc:
         log.error("%s", exc)
         return 2

@@ -300,6 +300,8 @@ def merge_cell(run_dir: Path, cell: Cell) -> dict[str, Any]:
             "peer_truth": emu.get("peer_truth"),
             "protective_stop": emu.get("protective_stop"),
             "robot_at_rest_at_exit": emu.get("at_rest"),
+            "version": ctl.get("version"),  # and the processes' effective config:
+            "config": {**ctl.get("config", {}), **emu.get("config", {})},
         }
     values = [a["min_arm_clearance_m"] for a in arms.values()]
     finite = [v for v in values if isinstance(v, int | float)]
