@@ -65,6 +65,7 @@ from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from protocol import command_channel as cc
 from protocol.config import project_version
+from protocol.realtime import Scheduling, current_scheduling
 from protocol.robots import get_description
 from protocol.scenario import Scenario, load_scenario
 
@@ -529,15 +530,20 @@ class _Run:
 
 
 def run(
-    config: ControllerConfig, *, stop: threading.Event | None = None
+    config: ControllerConfig,
+    *,
+    stop: threading.Event | None = None,
+    scheduling: Scheduling | None = None,
 ) -> dict[str, Any]:
     """Run the controller until the scenario ends or ``stop`` is set.
 
     Without ``stop``, SIGINT and SIGTERM set one. Returns the summary; writes
     ``cycles.npz`` and ``controller_summary.json`` to ``config.out_dir``. The
-    summary carries the project ``version`` and the effective configuration
+    summary carries the project ``version``, the effective configuration
     (``config``, one table per process: ``{"controller": {...}}``, see
-    :func:`controller.config.effective_config`).
+    :func:`controller.config.effective_config`) and ``scheduling``: the
+    process's real-time request as the CLI made it (``scheduling``), else the
+    policy in force.
 
     Raises:
         ControllerError: the robot or the feed could not be reached, or the robot
@@ -580,6 +586,7 @@ def run(
             out = Path(config.out_dir)
             out.mkdir(parents=True, exist_ok=True)
             run_.log.save(out / "cycles.npz")
+    summary["scheduling"] = (scheduling or current_scheduling()).as_dict()
     if config.out_dir:
         with open(Path(config.out_dir) / "controller_summary.json", "w") as fh:
             json.dump(summary, fh, indent=2, sort_keys=True)

@@ -16,6 +16,7 @@ from protocol.config import (
     configure_logging,
     setting,
 )
+from protocol.realtime import enter_realtime
 from protocol.scenario import ScenarioError
 
 __all__ = ["config_from_args", "main"]
@@ -159,7 +160,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.ideal:
             ideal.run_ideal(config)
             return 0
-        summary = app.run(config)
+        summary = app.run(config, scheduling=enter_realtime(config.rt_priority, log))
     except (ScenarioError, KeyError) as exc:
         log.error("%s", exc)
         return 2

@@ -43,6 +43,7 @@ from protocol.config import (
     read_text,
     to_table,
 )
+from protocol.realtime import MAX_PRIORITY
 
 __all__ = [
     "MODES",
@@ -99,6 +100,10 @@ class ControllerConfig:
             busy for a lower latency (docs/performance.md, "Polling for
             states"). Off by default: on a 2-core machine that core is taken
             from the other processes.
+        rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
+            (:mod:`protocol.realtime`), zenoh's threads included; 0 leaves
+            the scheduler alone. Under the emulator's (the robot) and above
+            the feed's.
         cell_file: A cell of several arms: a cell name or file
             (:mod:`protocol.cell`); with ``arm``, this controller publishes
             its arm's link capsules and avoids the other arms
@@ -141,6 +146,7 @@ class ControllerConfig:
     reconnect_timeout_s: float = 10.0
     resubscribe_after_s: float = 2.0
     receive_spin_us: int = 0
+    rt_priority: int = 70
     cell_file: str | None = None
     arm: str | None = None
     arm_listen: tuple[str, ...] = ()
@@ -183,6 +189,8 @@ class ControllerConfig:
             raise ConfigError(f"{TABLE}.duration_s", "must be > 0")
         if self.receive_spin_us < 0:
             raise ConfigError(f"{TABLE}.receive_spin_us", "must be >= 0")
+        if not 0 <= self.rt_priority <= MAX_PRIORITY:
+            raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
         if (self.cell_file is None) != (self.arm is None):
             raise ConfigError(f"{TABLE}.arm", "cell_file and arm go together")
         if self.arm_publish_every < 1:

@@ -447,13 +447,18 @@ def _merge(run_dir: Path) -> dict[str, Any]:
     """The controller's summary plus the emulator's robot-side and ground truth.
 
     ``config`` holds both processes' effective configurations by table
-    (``controller``, ``robot_emulator``); ``version`` the project's.
+    (``controller``, ``robot_emulator``); ``version`` the project's;
+    ``scheduling`` what real-time priority each was granted, by the same names.
     """
     out = read_json(run_dir / "controller_summary.json")
     emu = read_json(run_dir / "emulator_summary.json")
     # Each process's effective configuration under its table name.
     out["config"] = {**out.get("config", {}), **emu.get("config", {})}
     out.setdefault("version", emu.get("version"))
+    out["scheduling"] = {
+        "controller": out.get("scheduling"),
+        "robot_emulator": emu.get("scheduling"),
+    }
     if emu:
         out["latency_us"] = emu.get("control_latency_us")
         out["late_commands"] = emu.get("late_commands")

@@ -11,6 +11,7 @@ from obstacle_feed.config import DEFAULT_LISTEN, load_config
 from obstacle_feed.errors import ConfigError, FeedError
 from protocol.config import add_config_arguments, configure_logging
 from protocol.keys import DEFAULT_CELL
+from protocol.realtime import enter_realtime
 from protocol.scenario import ScenarioError, list_scenarios
 
 __all__ = ["main"]
@@ -115,6 +116,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     overrides = {k: v for k, v in flags.items() if v is not None}
     try:
         config = load_config(args.config, overrides, sets=args.set)
+        enter_realtime(config.rt_priority, log)
         app.run(config)
     except (ConfigError, ScenarioError) as exc:
         log.error("%s", exc)

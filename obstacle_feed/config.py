@@ -21,6 +21,7 @@ from obstacle_feed.errors import ConfigError
 from protocol.config import ConfigError as SharedConfigError
 from protocol.config import load_config as load_layered
 from protocol.keys import DEFAULT_CELL, scene_key
+from protocol.realtime import MAX_PRIORITY
 from protocol.scenario import FEED_RATE_MAX_HZ, FEED_RATE_MIN_HZ
 
 __all__ = ["DEFAULT_LISTEN", "TABLE", "FeedConfig", "load_config"]
@@ -63,6 +64,9 @@ class FeedConfig:
         lease_s: Zenoh link lease with the embedded settings [s]: how soon
             peers notice a frozen feed.
         spin_us: Busy-wait before each deadline [µs]; 0 only sleeps.
+        rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
+            (:mod:`protocol.realtime`); 0 leaves the scheduler alone. Under
+            the controller's: a late scene costs less than a late command.
         status_interval_s: Period of the status log line [s]; 0 disables it.
         allow_remote: Permit listen endpoints that are not loopback (other
             machines may then publish or subscribe: use the access-controlled
@@ -81,6 +85,7 @@ class FeedConfig:
     lowlatency: bool = False
     lease_s: float = 1.0
     spin_us: int = 0
+    rt_priority: int = 60
     status_interval_s: float = 10.0
     allow_remote: bool = False
 
@@ -122,6 +127,8 @@ class FeedConfig:
             raise ConfigError(f"{TABLE}.lease_s", f"must be >= {_MIN_LEASE_S} s")
         if self.spin_us < 0:
             raise ConfigError(f"{TABLE}.spin_us", "must be >= 0")
+        if not 0 <= self.rt_priority <= MAX_PRIORITY:
+            raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
         if not (math.isfinite(self.status_interval_s) and self.status_interval_s >= 0):
             raise ConfigError(f"{TABLE}.status_interval_s", "must be >= 0")
 

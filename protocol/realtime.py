@@ -21,10 +21,19 @@ belongs at the start of ``main``, before sessions and sockets are opened.
 
 from __future__ import annotations
 
+import logging
 import os
 from dataclasses import dataclass, replace
 
-__all__ = ["MAX_PRIORITY", "Scheduling", "current_scheduling", "request_realtime"]
+__all__ = [
+    "MAX_PRIORITY",
+    "Scheduling",
+    "current_scheduling",
+    "enter_realtime",
+    "request_realtime",
+]
+
+log = logging.getLogger(__name__)
 
 MAX_PRIORITY = 99
 """Highest ``SCHED_FIFO`` priority Linux accepts (1 is the lowest)."""
@@ -132,3 +141,22 @@ def request_realtime(priority: int) -> Scheduling:
             current_scheduling().policy, 0, priority, f"failed: {exc.strerror}"
         )
     return replace(current_scheduling(), requested=priority)
+
+
+def enter_realtime(priority: int, logger: logging.Logger | None = None) -> Scheduling:
+    """:func:`request_realtime`, then one log line saying what came of it.
+
+    A refusal is a warning, not an error: the process runs on, but a loaded
+    machine will make it miss deadlines, and the user should know why.
+    """
+    result = request_realtime(priority)
+    out = logger or log
+    if result.realtime:
+        out.info("scheduling: %s", result.describe())
+    elif result.requested:
+        out.warning(
+            "scheduling: %s; deadlines will be missed when other work loads the "
+            "cores (rt_priority = 0 asks for nothing)",
+            result.describe(),
+        )
+    return result

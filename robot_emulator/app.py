@@ -33,6 +33,7 @@ import zenoh
 
 from protocol.config import project_version, to_table
 from protocol.keys import scene_key
+from protocol.realtime import Scheduling, current_scheduling
 from protocol.robots import get_description
 from protocol.scenario import Scenario, ScenarioError, load_scenario
 from protocol.stats import summarize
@@ -254,8 +255,12 @@ def run(
     *,
     stop: threading.Event | None = None,
     on_ready: Callable[[EmulatorServer], None] | None = None,
+    scheduling: Scheduling | None = None,
 ) -> dict[str, Any]:
     """Serve until ``stop`` is set (or SIGINT/SIGTERM without one); return the summary.
+
+    The summary's ``scheduling`` is the real-time request as the CLI made it
+    (``scheduling``), else the policy in force.
 
     Raises:
         EmulatorError: a port is taken or cannot be bound.
@@ -309,6 +314,7 @@ def run(
     result = summary(server)
     result["version"] = project_version()
     result["config"] = {TABLE: to_table(config)}
+    result["scheduling"] = (scheduling or current_scheduling()).as_dict()
     log.info("summary: %s", json.dumps(result, sort_keys=True))
     if config.summary_path:
         with open(config.summary_path, "w", encoding="utf-8") as fh:

@@ -12,6 +12,7 @@ from protocol.config import (
     add_config_arguments,
     configure_logging,
 )
+from protocol.realtime import enter_realtime
 from robot_emulator import app
 from robot_emulator.config import PROGRAMS, load_config, parse_version
 from robot_emulator.errors import EmulatorError
@@ -150,7 +151,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     try:
-        app.run(config)
+        app.run(config, scheduling=enter_realtime(config.rt_priority, log))
     except (EmulatorError, ConfigError) as exc:
         log.error("%s", exc)
         return 1

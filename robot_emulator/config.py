@@ -17,6 +17,7 @@ from typing import Any, Final
 from protocol.config import ConfigError, parse_version
 from protocol.config import load_config as load_layered
 from protocol.keys import DEFAULT_CELL, scene_key
+from protocol.realtime import MAX_PRIORITY
 from protocol.robots import DESCRIPTIONS
 
 __all__ = [
@@ -54,6 +55,10 @@ class EmulatorConfig:
         program: A program to run at boot, as a robot's default program would.
         allow_remote: Permit binding a non-loopback address.
         spin_us: Busy-wait before each tick deadline [µs]; 0 only sleeps.
+        rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
+            (:mod:`protocol.realtime`); 0 leaves the scheduler alone. Above
+            the controller's: the emulator is the robot, whose cycle nothing
+            on the PC may delay.
         watchdog_cycles: Swerve program: cycles without a command before it
             decelerates.
         stop_deceleration: Swerve program: deceleration on watchdog or refused
@@ -96,6 +101,7 @@ class EmulatorConfig:
     program: str | None = None
     allow_remote: bool = False
     spin_us: int = 300
+    rt_priority: int = 80
     watchdog_cycles: int = 5
     stop_deceleration: float = 10.0
     stall_timeout_s: float = 2.0
@@ -149,6 +155,8 @@ class EmulatorConfig:
                 raise ConfigError(f"{TABLE}.{key}", f"must be > 0, got {value}")
         if self.spin_us < 0 or self.status_interval_s < 0:
             raise ConfigError(f"{TABLE}.spin_us", "must be >= 0")
+        if not 0 <= self.rt_priority <= MAX_PRIORITY:
+            raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
         if self.start_at_ns is not None and self.start_at_ns < 0:
             raise ConfigError(f"{TABLE}.start_at_ns", "must be >= 0 (time.time_ns)")
         if self.scenario is not None and not self.scenario.strip():

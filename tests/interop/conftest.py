@@ -70,7 +70,14 @@ def clients(emulator: EmulatorProcess) -> Iterator[Clients]:
 
 
 @pytest.fixture(autouse=True)
-def _realtime_harness() -> Iterator[None]:
-    """Every test here runs as a real-time client would (tests/support/realtime.py)."""
+def _realtime_harness(request: pytest.FixtureRequest) -> Iterator[None]:
+    """Every test here runs as a real-time client would (tests/support/realtime.py).
+
+    ``@pytest.mark.ordinary_scheduling`` opts out: the test and what it starts
+    run under the scheduler it found.
+    """
+    if request.node.get_closest_marker("ordinary_scheduling"):
+        yield
+        return
     with realtime_test_thread():
         yield

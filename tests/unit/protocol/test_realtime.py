@@ -108,3 +108,29 @@ def test_without_the_calls_the_platform_is_named(
 
 def test_the_thread_listing_includes_the_caller() -> None:
     assert len(realtime._thread_ids()) >= 1
+
+
+def test_enter_realtime_logs_the_grant_and_warns_of_a_refusal(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    granting = FakeKernel([101])
+    granting.install(monkeypatch, listed=[101])
+    with caplog.at_level("INFO", logger="protocol.realtime"):
+        assert realtime.enter_realtime(80).realtime
+    assert caplog.records[-1].levelname == "INFO"
+    assert caplog.records[-1].getMessage() == "scheduling: SCHED_FIFO priority 80"
+
+    refusing = FakeKernel([101], refuse=PermissionError(1, "Operation not permitted"))
+    refusing.install(monkeypatch, listed=[101])
+    caplog.clear()
+    with caplog.at_level("INFO", logger="protocol.realtime"):
+        assert not realtime.enter_realtime(70).realtime
+    (record,) = caplog.records
+    assert record.levelname == "WARNING"
+    assert "priority 70 was refused" in record.getMessage()
+    assert "rt_priority = 0 asks for nothing" in record.getMessage()
+
+    caplog.clear()
+    with caplog.at_level("INFO", logger="protocol.realtime"):
+        realtime.enter_realtime(0)
+    assert not caplog.records, "nothing asked, nothing said"
