@@ -18,6 +18,7 @@ examples:
   python -m deploy --scenario case3 --mode III
   python -m deploy --scenario my_cell.toml --transport udp --duration 20
   python -m deploy --controller-set stale_after_s=0.05 --out /tmp/run1
+  python -m deploy --strategy null_space --strategy-set k_ca=8
 
 Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
 path.png and each process's log; runs/latest points at the newest run.
@@ -52,6 +53,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             metavar="KEY=VALUE",
             help=f"--set for the {proc} (repeatable)",
         )
+    p.add_argument(
+        "--strategy-set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a parameter of the active strategy, for the controller (repeatable; "
+        "the keys: docs/configuration.md)",
+    )
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
@@ -68,7 +77,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         duration_s=args.duration,
         out=args.out,
         runs_root=args.runs_root,
-        controller_args=shared + sets(args.controller_set),
+        controller_args=shared
+        + sets(args.controller_set)
+        + tuple(x for item in args.strategy_set for x in ("--strategy-set", item)),
         emulator_args=shared + sets(args.emulator_set),
         feed_args=shared + sets(args.feed_set),
         plots=not args.no_plots,
