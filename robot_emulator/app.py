@@ -26,6 +26,7 @@ import signal
 import threading
 import time
 from collections.abc import Callable
+from dataclasses import replace
 from types import FrameType
 from typing import Any
 
@@ -37,7 +38,12 @@ from protocol.realtime import Scheduling, current_scheduling
 from protocol.robots import get_description
 from protocol.scenario import Scenario, ScenarioError, load_scenario
 from protocol.stats import summarize
-from robot_emulator.config import DEFAULT_ROBOT, TABLE, EmulatorConfig
+from robot_emulator.config import (
+    DEFAULT_ROBOT,
+    TABLE,
+    EmulatorConfig,
+    resolved_spin_us,
+)
 from robot_emulator.errors import EmulatorError
 from robot_emulator.obstacle_source import (
     FeedSource,
@@ -265,6 +271,9 @@ def run(
     Raises:
         EmulatorError: a port is taken or cannot be bound.
     """
+    scheduling = scheduling or current_scheduling()
+    spin_us = resolved_spin_us(config.spin_us, scheduling.realtime)
+    config = replace(config, spin_us=spin_us)
     robot = build_robot(config)
     source, session = build_obstacle_source(config, robot)
     try:  # in a cell, the other arms' true capsules join the truth
@@ -314,7 +323,7 @@ def run(
     result = summary(server)
     result["version"] = project_version()
     result["config"] = {TABLE: to_table(config)}
-    result["scheduling"] = (scheduling or current_scheduling()).as_dict()
+    result["scheduling"] = scheduling.as_dict()
     log.info("summary: %s", json.dumps(result, sort_keys=True))
     if config.summary_path:
         with open(config.summary_path, "w", encoding="utf-8") as fh:

@@ -38,6 +38,20 @@ DEFAULT_ROBOT: Final = "ur5e"
 TABLE: Final = "robot_emulator"
 
 
+ORDINARY_SPIN_US: Final = 300
+"""Busy-wait before each tick under the ordinary scheduler [µs]: its wake-ups
+come up to a few hundred µs late; under ``SCHED_FIFO`` they come on time, and
+spinning would only take a core from the controller (docs/performance.md,
+"The emulator's spin")."""
+
+
+def resolved_spin_us(spin_us: int | None, realtime: bool) -> int:
+    """The busy-wait in force [µs]: ``spin_us``, or the default for the scheduler."""
+    if spin_us is not None:
+        return spin_us
+    return 0 if realtime else ORDINARY_SPIN_US
+
+
 @dataclass(frozen=True, slots=True)
 class EmulatorConfig:
     """Everything the emulator process needs.
@@ -55,6 +69,8 @@ class EmulatorConfig:
         program: A program to run at boot, as a robot's default program would.
         allow_remote: Permit binding a non-loopback address.
         spin_us: Busy-wait before each tick deadline [µs]; 0 only sleeps.
+            None: :data:`ORDINARY_SPIN_US` under the ordinary scheduler, 0
+            under ``SCHED_FIFO`` (see :func:`resolved_spin_us`).
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
             (:mod:`protocol.realtime`); 0 leaves the scheduler alone. Above
             the controller's: the emulator is the robot, whose cycle nothing
@@ -100,7 +116,7 @@ class EmulatorConfig:
     q0: tuple[float, ...] | None = None
     program: str | None = None
     allow_remote: bool = False
-    spin_us: int = 300
+    spin_us: int | None = None
     rt_priority: int = 80
     watchdog_cycles: int = 5
     stop_deceleration: float = 10.0
@@ -153,8 +169,10 @@ class EmulatorConfig:
         for key, value in positive.items():
             if not value > 0:
                 raise ConfigError(f"{TABLE}.{key}", f"must be > 0, got {value}")
-        if self.spin_us < 0 or self.status_interval_s < 0:
+        if self.spin_us is not None and self.spin_us < 0:
             raise ConfigError(f"{TABLE}.spin_us", "must be >= 0")
+        if self.status_interval_s < 0:
+            raise ConfigError(f"{TABLE}.status_interval_s", "must be >= 0")
         if not 0 <= self.rt_priority <= MAX_PRIORITY:
             raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
         if self.start_at_ns is not None and self.start_at_ns < 0:

@@ -7,11 +7,13 @@ serves its network interfaces around it. The emulator does the same in one
 thread, so there are no locks and every data package of a tick is packed from
 one consistent state:
 
-1. Until 300 µs (``spin_us``) before the next tick deadline, block in
+1. Until ``spin_us`` before the next tick deadline (300 µs under the
+   ordinary scheduler, 0 under ``SCHED_FIFO``), block in
    ``selectors.select`` and serve every socket that is ready: accept, read,
    decode, reply to setup requests, apply inputs, flush pending output.
-2. Spin on the monotonic clock to the deadline (sleeping alone misses it by
-   far more: docs/performance.md, "Timing a 500 Hz loop in Python"), poll the
+2. Spin on the monotonic clock to the deadline (under the ordinary scheduler
+   sleeping alone misses it by far more: docs/performance.md, "Timing a 500 Hz
+   loop in Python"), poll the
    sockets once more without blocking so that input that arrived
    during the spin counts for this tick, then run :meth:`Robot.tick` and send
    each streaming client its data package if the tick falls on its decimation.
@@ -204,7 +206,7 @@ class EmulatorServer:
         self.obstacle_source = obstacle_source
         self.stats = ServerStats()
         self.period_ns = round(robot.dt * 1e9)
-        self.spin_ns = config.spin_us * 1000
+        self.spin_ns = (config.spin_us or 0) * 1000  # resolved by app.run
         # select(2) takes a µs timeout; epoll and poll round up to whole ms,
         # which overshoots a 2 ms cycle (measured: 1.7 ms asked, 2.1 ms slept).
         self._sel: selectors.BaseSelector = selectors.SelectSelector()
