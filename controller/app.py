@@ -60,7 +60,8 @@ from controller.strategies import build_strategy
 from controller.strategies.base import TaskReference
 from protocol import command_channel as cc
 from protocol.robots import get_description
-from protocol.scenario import Scenario, load_scenario
+from protocol.scenario import Scenario
+from protocol.scenario_file import load_scenario
 
 __all__ = ["run"]
 

@@ -62,11 +62,9 @@ from protocol.cell import (
     BasePose,
     Cell,
     CellArm,
-    CellError,
     arm_obstacle_id,
     arm_source,
     capsule_obstacle,
-    load_cell,
     parse_arm_source,
 )
 from protocol.keys import arm_capsules_key
@@ -78,6 +76,7 @@ from protocol.obstacles import (
     encode_scene,
 )
 from protocol.robots import RobotDescription
+from protocol.scenario_file import CellError, load_cell
 from protocol.zenoh_settings import PEER_SETTINGS
 
 __all__ = ["ArmLink", "arm_scene", "peer_obstacles_in_base", "zenoh_arm_config"]

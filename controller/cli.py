@@ -16,7 +16,7 @@ from protocol.config import (
     configure_logging,
     overrides_from,
 )
-from protocol.scenario import ScenarioError
+from protocol.scenario_file import ScenarioError
 
 __all__ = ["main"]
 

@@ -23,7 +23,7 @@ from controller.simulate import simulate
 from controller.strategies import build_strategy
 from controller.strategies.base import TaskReference
 from protocol.robots import get_description
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 
 __all__ = ["run_ideal"]
 

@@ -57,7 +57,8 @@ from deploy.launcher import (
     _stop,
     _wait_ready,
 )
-from protocol.cell import Cell, CellError, load_cell
+from protocol.cell import Cell
+from protocol.scenario_file import CellError, load_cell
 
 __all__ = ["CellOptions", "main", "run_cell"]
 
@@ -124,7 +125,7 @@ def run_cell(
     """Run every arm of the cell; returns the merged summary.
 
     Raises:
-        protocol.cell.CellError: The cell cannot be loaded.
+        protocol.scenario_file.CellError: The cell cannot be loaded.
         RuntimeError: A process did not start.
     """
     cell = load_cell(options.cell)

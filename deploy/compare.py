@@ -54,8 +54,7 @@ import numpy as np
 
 from deploy.cell import CellOptions, run_cell
 from deploy.launcher import RunOptions, launch
-from protocol.cell import load_cell
-from protocol.scenario import ScenarioError, load_scenario
+from protocol.scenario_file import ScenarioError, load_cell, load_scenario
 
 __all__ = [
     "COMPARISON_SET",

@@ -34,7 +34,7 @@ from typing import IO, Any, Final
 import numpy as np
 
 from deploy.plots import plot_run
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 
 __all__ = ["RunOptions", "RunProcesses", "launch"]
 

@@ -11,7 +11,7 @@ from obstacle_feed.config import DEFAULT_LISTEN, load_config
 from obstacle_feed.errors import ConfigError, FeedError
 from protocol.config import add_config_arguments, configure_logging, overrides_from
 from protocol.keys import DEFAULT_CELL
-from protocol.scenario import ScenarioError, list_scenarios
+from protocol.scenario_file import ScenarioError, list_scenarios
 
 __all__ = ["main"]
 

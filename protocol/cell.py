@@ -1,4 +1,4 @@
-r"""Cells: several arms in one world frame, read from a TOML cell file.
+r"""Cells: several arms in one world frame.
 
 A :class:`Cell` places arms side by side: each :class:`CellArm` has a name, a
 normal per-arm scenario (robot, ``q0``, task, duration, all in *that arm's own
@@ -12,52 +12,46 @@ true capsules for the ground truth (keys in :mod:`protocol.keys`:
 link capsule, ids from :func:`arm_obstacle_id`, and ``source`` naming the arm
 (:func:`arm_source`).
 
-The file format is documented for users in ``protocol/scenarios/FORMAT.md``
-("Cells"); the shipped ``two_arm_cell.toml`` and its arm scenarios live in
-``protocol/scenarios/cells/`` (not beside the scenarios, so that
-:func:`protocol.scenario.list_scenarios` keeps listing scenarios only) and the
-cell loads by bare name.
+Cells are written as TOML files, read and validated by
+:func:`protocol.scenario_file.load_cell`; the format is documented for users in
+``protocol/scenarios/FORMAT.md`` ("Cells"). The shipped ``two_arm_cell.toml``
+and its arm scenarios live in ``protocol/scenarios/cells/`` (not beside the
+scenarios, so that :func:`protocol.scenario_file.list_scenarios` keeps listing
+scenarios only).
 
 Frames: a base pose is ``T_world_base``: ``p_world = R p_base + t`` with
 ``R = Rz(yaw) Ry(pitch) Rx(roll)`` of ``base_rpy_deg = [roll, pitch, yaw]``
 (fixed axes x, then y, then z: URDF's ``rpy``) and ``t = base_position``.
 Quaternions are ``(x, y, z, w)`` as in :mod:`protocol.obstacles`.
 
-Pure (stdlib only: no numpy, clocks or I/O beyond reading the files), like
-the rest of :mod:`protocol`.
+Pure data and maths (stdlib only: no numpy, clocks or I/O), like the rest of
+:mod:`protocol`.
 """
 
 from __future__ import annotations
 
-import difflib
 import math
-import re
-import tomllib
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from importlib import resources
-from pathlib import Path
-from typing import Any, Final
+from typing import Final
 
-from protocol.obstacles import MAX_COORDINATE_M, Obstacle, Quaternion, Shape, Vec3
-from protocol.robots import get_description
-from protocol.scenario import Scenario, ScenarioError, load_scenario
+from protocol.obstacles import Obstacle, Quaternion, Shape, Vec3
+from protocol.scenario import Scenario
 
 __all__ = [
     "ARM_OBSTACLE_ID_BASE",
     "ARM_STOPPED_MARK",
+    "MAX_ANGLE_DEG",
     "MAX_ARMS",
+    "MAX_ARM_NAME_LENGTH",
     "MAX_CAPSULES_PER_ARM",
     "BasePose",
     "Cell",
     "CellArm",
-    "CellError",
     "arm_obstacle_id",
     "arm_source",
     "capsule_obstacle",
-    "load_cell",
     "parse_arm_source",
-    "parse_cell",
     "quaternion_multiply",
 ]
 
@@ -69,30 +63,15 @@ ARM_OBSTACLE_ID_BASE: Final = 1 << 30
 """Arm capsule ids start here, above any scenario obstacle id of a cell."""
 ARM_STOPPED_MARK: Final = ":stopped"
 """Suffix of ``Scene.source`` in an arm's last message: it is at rest, for good."""
-MAX_NAME_LENGTH: Final = 32
+MAX_ARM_NAME_LENGTH: Final = 32
 """An arm's name is a zenoh key chunk and travels in every message."""
 MAX_ANGLE_DEG: Final = 360.0
 """Base angles beyond this are refused as typos [deg]."""
-_NAME: Final = re.compile(r"[A-Za-z0-9_-]+")
-_SUFFIX: Final = ".toml"
-_SHIPPED_PACKAGE: Final = "protocol"
-_SHIPPED_DIR: Final = "scenarios/cells"
-_TOP_KEYS: Final = ("name", "description", "arms")
-_ARM_KEYS: Final = ("name", "scenario", "base_position", "base_rpy_deg")
 _SPHERE_AXIS_M: Final = 1e-9
 """A capsule axis shorter than this [m] is published as a sphere."""
 
 Rotation = tuple[Vec3, Vec3, Vec3]
 """A rotation matrix as three rows."""
-
-
-class CellError(ScenarioError):
-    """A cell file that cannot be loaded, naming the file and the dotted key.
-
-    A :class:`~protocol.scenario.ScenarioError` (a cell is a scenario of
-    several arms), with the same ``source``, ``key`` (e.g.
-    ``arms[1].base_position``) and ``reason``.
-    """
 
 
 # ------------------------------------------------------------------ maths
@@ -344,7 +323,7 @@ class CellArm:
 
 @dataclass(frozen=True, slots=True)
 class Cell:
-    """Arms in one world frame, as loaded from a cell file.
+    """Arms in one world frame (a cell file, loaded).
 
     Attributes:
         name: Short name (the file's stem unless the file sets ``name``); the
@@ -384,204 +363,3 @@ class Cell:
         """
         self.arm(name)
         return tuple(a for a in self.arms if a.name != name)
-
-
-# ------------------------------------------------------------------ loading
-def _looks_like_path(text: str) -> bool:
-    return text.endswith(_SUFFIX) or "/" in text or "\\" in text
-
-
-def load_cell(name_or_path: str) -> Cell:
-    """Load a cell by shipped name (``"two_arm_cell"``) or from a file path.
-
-    Args:
-        name_or_path: A bare name of a file in ``protocol/scenarios/cells/``, or the
-            path of a TOML file (anything ending in ``.toml`` or holding a
-            ``/``).
-
-    Returns:
-        The validated cell; arm scenarios given as relative paths are read
-        relative to the cell file.
-
-    Raises:
-        CellError: The name is unknown, a file cannot be read, is not TOML, or
-            a value is invalid (the error names the dotted key).
-    """
-    if _looks_like_path(name_or_path):
-        path = Path(name_or_path)
-    else:
-        path = Path(str(resources.files(_SHIPPED_PACKAGE).joinpath(_SHIPPED_DIR))) / (
-            name_or_path + _SUFFIX
-        )
-        if not path.is_file():
-            raise CellError(
-                name_or_path,
-                None,
-                "no shipped cell of that name; give a path to load your own file",
-            )
-    source = str(path)
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except OSError as exc:
-        raise CellError(source, None, f"cannot read: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise CellError(source, None, f"not UTF-8 text: {exc}") from None
-    return parse_cell(
-        text,
-        source=source,
-        default_name=path.stem,
-        source_path=source,
-        base_dir=path.parent,
-    )
-
-
-def parse_cell(
-    text: str,
-    *,
-    source: str = "<string>",
-    default_name: str = "cell",
-    source_path: str | None = None,
-    base_dir: Path | None = None,
-) -> Cell:
-    """Parse and validate cell TOML text.
-
-    Args:
-        text: The TOML document (format: ``protocol/scenarios/FORMAT.md``).
-        source: What to call the text in errors (a path).
-        default_name: The name when the document sets none.
-        source_path: Stored as :attr:`Cell.source_path`.
-        base_dir: Where relative arm scenario paths are read from; None = the
-            working directory.
-
-    Returns:
-        The validated cell.
-
-    Raises:
-        CellError: The text is not TOML or a value is invalid.
-    """
-    try:
-        document = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise CellError(source, None, f"not valid TOML: {exc}") from None
-    return _Reader(source, base_dir).cell(document, default_name, source_path)
-
-
-class _Reader:
-    """Validating accessors that name the file and dotted key on failure."""
-
-    def __init__(self, source: str, base_dir: Path | None) -> None:
-        self.source = source
-        self.base_dir = base_dir
-
-    def fail(self, key: str | None, reason: str) -> CellError:
-        return CellError(self.source, key, reason)
-
-    def keys(self, table: Mapping[str, Any], allowed: Sequence[str], at: str) -> None:
-        for key in table:
-            if key not in allowed:
-                hint = difflib.get_close_matches(key, allowed, n=1)
-                suggestion = f"; did you mean {hint[0]!r}?" if hint else ""
-                known = ", ".join(allowed)
-                raise self.fail(
-                    f"{at}{key}", f"unknown key (known here: {known}){suggestion}"
-                )
-
-    def required(self, table: Mapping[str, Any], key: str, at: str) -> Any:
-        if key not in table:
-            raise self.fail(f"{at}{key}", "missing")
-        return table[key]
-
-    def string(self, value: Any, key: str) -> str:
-        if not isinstance(value, str):
-            raise self.fail(key, f"must be a string, got {value!r}")
-        return value
-
-    def name(self, value: Any, key: str) -> str:
-        text = self.string(value, key)
-        if not (0 < len(text) <= MAX_NAME_LENGTH and _NAME.fullmatch(text)):
-            raise self.fail(
-                key,
-                f"must be 1 to {MAX_NAME_LENGTH} letters, digits, '_' or '-' "
-                f"(a zenoh key chunk), got {text!r}",
-            )
-        return text
-
-    def vector(self, value: Any, key: str, limit: float, unit: str) -> Vec3:
-        if not isinstance(value, list) or len(value) != 3:  # noqa: PLR2004
-            raise self.fail(key, f"must be an array of 3 numbers, got {value!r}")
-        out = []
-        for i, x in enumerate(value):
-            if isinstance(x, bool) or not isinstance(x, int | float):
-                raise self.fail(f"{key}[{i}]", f"must be a number, got {x!r}")
-            f = float(x)
-            if not math.isfinite(f) or abs(f) > limit:
-                raise self.fail(
-                    f"{key}[{i}]", f"must be finite and within ±{limit:g} {unit}"
-                )
-            out.append(f)
-        return (out[0], out[1], out[2])
-
-    def scenario(self, value: Any, key: str) -> Scenario:
-        ref = self.string(value, key)
-        if _looks_like_path(ref):
-            path = Path(ref)
-            if not path.is_absolute() and self.base_dir is not None:
-                path = self.base_dir / path
-            ref = str(path)
-        try:
-            scenario = load_scenario(ref)
-        except ScenarioError as exc:
-            raise self.fail(key, str(exc)) from None
-        if scenario.obstacles:
-            raise self.fail(
-                key,
-                f"scenario {scenario.name} has {len(scenario.obstacles)} obstacles; "
-                "a cell's arm scenarios must have none (the other arms are the "
-                "obstacles; shared world obstacles are not supported yet)",
-            )
-        return scenario
-
-    def cell(
-        self, doc: Mapping[str, Any], default_name: str, source_path: str | None
-    ) -> Cell:
-        self.keys(doc, _TOP_KEYS, "")
-        name = self.name(doc.get("name", default_name), "name")
-        description = self.string(doc.get("description", ""), "description")
-        arms_doc = self.required(doc, "arms", "")
-        if not isinstance(arms_doc, list) or not arms_doc:
-            raise self.fail("arms", "must be an array of one or more tables ([[arms]])")
-        if len(arms_doc) > MAX_ARMS:
-            raise self.fail("arms", f"{len(arms_doc)} arms exceed {MAX_ARMS}")
-        arms: list[CellArm] = []
-        for i, item in enumerate(arms_doc):
-            at = f"arms[{i}]"
-            if not isinstance(item, dict):
-                raise self.fail(at, "must be a table ([[arms]])")
-            self.keys(item, _ARM_KEYS, f"{at}.")
-            arm_name = self.name(self.required(item, "name", f"{at}."), f"{at}.name")
-            for other in arms:
-                if other.name == arm_name:
-                    raise self.fail(
-                        f"{at}.name",
-                        f"{arm_name!r} is already used by arms[{other.index}]",
-                    )
-            scenario = self.scenario(
-                self.required(item, "scenario", f"{at}."), f"{at}.scenario"
-            )
-            position = self.vector(
-                item.get("base_position", [0.0, 0.0, 0.0]),
-                f"{at}.base_position",
-                MAX_COORDINATE_M,
-                "m",
-            )
-            rpy = self.vector(
-                item.get("base_rpy_deg", [0.0, 0.0, 0.0]),
-                f"{at}.base_rpy_deg",
-                MAX_ANGLE_DEG,
-                "deg",
-            )
-            capsules = len(get_description(scenario.robot).capsules)
-            if capsules > MAX_CAPSULES_PER_ARM:  # pragma: no cover (no such robot)
-                raise self.fail(f"{at}.scenario", f"{capsules} capsules is too many")
-            arms.append(CellArm(arm_name, i, scenario, BasePose(position, rpy)))
-        return Cell(name, description, tuple(arms), source_path)

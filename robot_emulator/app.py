@@ -33,7 +33,8 @@ import zenoh
 
 from protocol.keys import scene_key
 from protocol.robots import get_description
-from protocol.scenario import Scenario, ScenarioError, load_scenario
+from protocol.scenario import Scenario
+from protocol.scenario_file import ScenarioError, load_scenario
 from robot_emulator.config import DEFAULT_ROBOT, EmulatorConfig
 from robot_emulator.errors import EmulatorError
 from robot_emulator.obstacle_source import (

@@ -55,11 +55,9 @@ import zenoh
 from protocol.cell import (
     ARM_OBSTACLE_ID_BASE,
     Cell,
-    CellError,
     arm_obstacle_id,
     arm_source,
     capsule_obstacle,
-    load_cell,
     parse_arm_source,
 )
 from protocol.keys import arm_truth_key
@@ -70,6 +68,7 @@ from protocol.obstacles import (
     decode_scene,
     encode_scene,
 )
+from protocol.scenario_file import CellError, load_cell
 from protocol.zenoh_settings import PEER_SETTINGS
 from robot_emulator.config import EmulatorConfig
 from robot_emulator.errors import EmulatorError

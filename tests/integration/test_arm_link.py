@@ -24,10 +24,11 @@ import pytest
 import zenoh
 
 from controller.arm_link import ArmLink, zenoh_arm_config
-from protocol.cell import Cell, load_cell, parse_cell
+from protocol.cell import Cell
 from protocol.keys import arm_capsules_key
 from protocol.obstacles import Scene, encode_scene
 from protocol.robots import get_description
+from protocol.scenario_file import load_cell, parse_cell
 from robot_emulator.kinematics import capsule_segments_in_base
 from robot_emulator.peer_arms import PeerArmsSource, zenoh_peer_config
 from robot_emulator.robot import Robot, RobotIdentity

@@ -28,7 +28,7 @@ import zenoh
 from protocol.feed_description import decode_description
 from protocol.keys import describe_key, feed_liveliness_key, scene_key
 from protocol.obstacles import Scene, decode_scene
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 
 pytestmark = pytest.mark.timeout(60)
 

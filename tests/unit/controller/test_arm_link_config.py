@@ -9,9 +9,10 @@ from controller.arm_link import ArmLink, arm_scene, peer_obstacles_in_base
 from controller.config import ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.model import RobotModel
-from protocol.cell import ARM_OBSTACLE_ID_BASE, load_cell
+from protocol.cell import ARM_OBSTACLE_ID_BASE
 from protocol.config import ConfigError
 from protocol.robots import get_description
+from protocol.scenario_file import load_cell
 from robot_emulator.config import load_config as load_emulator_config
 from robot_emulator.kinematics import capsule_segments_in_base
 

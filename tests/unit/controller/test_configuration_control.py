@@ -36,7 +36,7 @@ from protocol.config import ConfigError
 from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E
 from protocol.robots.description import Capsule, RobotDescription
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

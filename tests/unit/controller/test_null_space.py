@@ -26,7 +26,7 @@ from controller.strategies.null_space import (
 )
 from protocol.config import ConfigError
 from protocol.robots import UR5E
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

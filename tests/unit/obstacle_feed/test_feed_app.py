@@ -17,7 +17,7 @@ from obstacle_feed.app import (
 )
 from obstacle_feed.config import load_config
 from protocol.obstacles import decode_scene, encode_scene
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 
 PERIOD = 10_000_000  # 100 Hz [ns]
 

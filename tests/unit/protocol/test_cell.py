@@ -13,17 +13,15 @@ from protocol.cell import (
     MAX_ARMS,
     MAX_CAPSULES_PER_ARM,
     BasePose,
-    CellError,
     arm_obstacle_id,
     arm_source,
     capsule_obstacle,
-    load_cell,
     parse_arm_source,
-    parse_cell,
     quaternion_multiply,
 )
 from protocol.keys import arm_capsules_key, arm_truth_key
 from protocol.obstacles import Obstacle, ObstacleSchemaError, Shape
+from protocol.scenario_file import CellError, load_cell, parse_cell
 
 CELLS = Path(__file__).resolve().parents[3] / "protocol/scenarios/cells"
 ARM = """

@@ -19,7 +19,7 @@ from protocol.obstacles import (
     Scene,
     encode_scene,
 )
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 
 SCENE = Scene(
     42,

@@ -29,9 +29,8 @@ from protocol.scenario import (
     StaticMotion,
     TaskKind,
     WaypointMotion,
-    list_scenarios,
-    load_scenario,
 )
+from protocol.scenario_file import list_scenarios, load_scenario
 from robot_emulator.clearance import capsule_clearances, segment_segment_distances
 from robot_emulator.kinematics import (
     capsule_segments_in_base,

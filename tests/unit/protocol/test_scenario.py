@@ -21,11 +21,13 @@ from protocol.scenario import (
     PeriodicMotion,
     Profile,
     Scenario,
-    ScenarioError,
     StaticMotion,
     Task,
     TaskKind,
     WaypointMotion,
+)
+from protocol.scenario_file import (
+    ScenarioError,
     list_scenarios,
     load_scenario,
     parse_scenario,
