@@ -21,7 +21,9 @@ nothing, so every publisher is reached directly).
   velocity the capsule centre's linear velocity ``J_0p(c) qd`` from the
   point Jacobian at the measured ``q`` and ``qd`` (no finite differences: no
   lag, no noise), in the world frame. ``stamp_ns`` is the wall clock.
-* **In.** One ``RingChannel(1)`` subscriber per peer arm, polled with
+* **In.** The other arms are a :class:`protocol.peer_table.PeerTable`, shared
+  with the emulator's ground truth; this module adds its zenoh I/O and its
+  staleness policy. One ``RingChannel(1)`` subscriber per peer arm, polled with
   ``try_recv`` once per cycle (never blocks). A message is decoded and
   validated (:func:`protocol.obstacles.decode_scene`), must come from the arm
   whose key it arrived on, and must be newer than the one in force (by
@@ -48,7 +50,6 @@ import json
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
@@ -58,28 +59,15 @@ import zenoh
 from controller.config import ControllerConfig
 from controller.errors import ControllerError
 from controller.model import RobotModel
-from protocol.cell import (
-    BasePose,
-    Cell,
-    CellArm,
-    arm_obstacle_id,
-    arm_source,
-    capsule_obstacle,
-    parse_arm_source,
-)
+from protocol.cell import Cell, CellArm
 from protocol.keys import arm_capsules_key
-from protocol.obstacles import (
-    Obstacle,
-    ObstacleSchemaError,
-    Scene,
-    decode_scene,
-    encode_scene,
-)
+from protocol.obstacles import Obstacle, ObstacleSchemaError, Scene, Vec3, encode_scene
+from protocol.peer_table import Arrival, Peer, PeerTable, capsule_scene
 from protocol.robots import RobotDescription
 from protocol.scenario_file import CellError, load_cell
 from protocol.zenoh_settings import PEER_SETTINGS
 
-__all__ = ["ArmLink", "arm_scene", "peer_obstacles_in_base", "zenoh_arm_config"]
+__all__ = ["ArmLink", "arm_scene", "zenoh_arm_config"]
 
 log = logging.getLogger(__name__)
 
@@ -136,55 +124,32 @@ def arm_scene(
         One obstacle per capsule: centre, axis, radius and half length, and
         the centre's velocity ``J_0p(c) qd``, all in the world frame.
     """
-    base = arm.base
     velocities = np.asarray(qd, dtype=np.float64)
     segments = model.capsule_segments()
-    obstacles = []
+    capsules: list[tuple[Vec3, Vec3, float]] = []
+    centre_velocities: list[Vec3] = []
     for k in range(len(segments.radius)):
         p0 = segments.p0[k]
         p1 = segments.p1[k]
         centre = 0.5 * (p0 + p1)
         v = model.point_jacobian(int(segments.link[k]), centre) @ velocities
-        obstacles.append(
-            capsule_obstacle(
-                arm_obstacle_id(arm.index, k),
-                base.point_to_world((float(p0[0]), float(p0[1]), float(p0[2]))),
-                base.point_to_world((float(p1[0]), float(p1[1]), float(p1[2]))),
+        capsules.append(
+            (
+                (float(p0[0]), float(p0[1]), float(p0[2])),
+                (float(p1[0]), float(p1[1]), float(p1[2])),
                 float(segments.radius[k]),
-                base.vector_to_world((float(v[0]), float(v[1]), float(v[2]))),
             )
         )
-    return Scene(
-        seq, stamp_ns, t, tuple(obstacles), arm_source(arm.name, stopped=stopped)
+        centre_velocities.append((float(v[0]), float(v[1]), float(v[2])))
+    return capsule_scene(
+        arm,
+        capsules,
+        centre_velocities,
+        seq=seq,
+        stamp_ns=stamp_ns,
+        t=t,
+        stopped=stopped,
     )
-
-
-def peer_obstacles_in_base(scene: Scene, base: BasePose) -> tuple[Obstacle, ...]:
-    """A peer's world-frame capsules in the base frame ``base`` (this arm's).
-
-    Raises:
-        protocol.obstacles.ObstacleSchemaError: A converted obstacle is out of
-            the schema's range.
-    """
-    return tuple(base.obstacle_to_base(o) for o in scene.obstacles)
-
-
-@dataclass
-class _Peer:
-    """What is known of one other arm."""
-
-    arm: CellArm
-    key: str
-    sub: Any = None
-    scene: Scene | None = None
-    obstacles: tuple[Obstacle, ...] = ()
-    stopped: bool = False
-    received: int = 0
-    rejected: int = 0
-    out_of_order: int = 0
-    stale: bool = False
-    age_max_ns: int = 0
-    last_log_ns: int = 0
 
 
 class ArmLink:
@@ -230,9 +195,10 @@ class ArmLink:
         self.avoid = avoid
         self.start_at_ns = start_at_ns
         self._wall = wall_clock
-        self.peers = [
-            _Peer(p, arm_capsules_key(cell.name, p.name)) for p in cell.peers(arm)
-        ]
+        self._table = PeerTable(cell, arm, arm_capsules_key)
+        self.peers = self._table.peers
+        self._subs: dict[str, Any] = {}
+        self._last_log_ns: dict[str, int] = {p.arm.name: 0 for p in self.peers}
         self.published = 0
         self._cycles = 0
         self._q: npt.NDArray[np.float64] | None = None
@@ -240,9 +206,6 @@ class ArmLink:
         self._session: zenoh.Session | None = None
         self._own_session = False
         self._publisher: Any = None
-        self._feed_obstacles: tuple[Obstacle, ...] | None = None
-        self._merged: tuple[Obstacle, ...] = ()
-        self._dirty = True
 
     @classmethod
     def from_config(
@@ -299,7 +262,7 @@ class ArmLink:
         )
         if self.avoid:
             for peer in self.peers:
-                peer.sub = session.declare_subscriber(
+                self._subs[peer.arm.name] = session.declare_subscriber(
                     peer.key, zenoh.handlers.RingChannel(1)
                 )
         log.info(
@@ -328,10 +291,9 @@ class ArmLink:
                     log.warning("arm link: last message not sent: %s", exc)
             self._publisher.undeclare()
             self._publisher = None
-        for peer in self.peers:
-            if peer.sub is not None:
-                peer.sub.undeclare()
-                peer.sub = None
+        for sub in self._subs.values():
+            sub.undeclare()
+        self._subs.clear()
         if self._own_session and self._session is not None:
             self._session.close()  # type: ignore[no-untyped-call]
         self._session = None
@@ -366,13 +328,11 @@ class ArmLink:
             self._poll(peer)
             if peer.stopped:
                 continue
-            if peer.scene is None:
-                missing = True
-                self._note_stale(peer, None)
-                continue
-            peer_age = now - peer.scene.stamp_ns
-            peer.age_max_ns = max(peer.age_max_ns, peer_age)
+            peer_age = peer.age_ns(now)
             self._note_stale(peer, peer_age)
+            if peer_age is None:
+                missing = True
+                continue
             if age is None or peer_age > age:
                 age = peer_age
         return None if missing else age
@@ -385,14 +345,7 @@ class ArmLink:
         """
         if not self.avoid:
             return feed_obstacles
-        if self._dirty or feed_obstacles is not self._feed_obstacles:
-            merged = list(feed_obstacles)
-            for peer in self.peers:
-                merged.extend(peer.obstacles)
-            self._merged = tuple(merged)
-            self._feed_obstacles = feed_obstacles
-            self._dirty = False
-        return self._merged
+        return self._table.obstacles(feed_obstacles)
 
     # ------------------------------------------------------------ internals
     def _publish(self, *, stopped: bool) -> None:
@@ -412,50 +365,40 @@ class ArmLink:
         self._publisher.put(encode_scene(scene))
         self.published += 1
 
-    def _poll(self, peer: _Peer) -> None:
-        if peer.sub is None:
+    def _poll(self, peer: Peer) -> None:
+        sub = self._subs.get(peer.arm.name)
+        if sub is None:
             return
-        sample = peer.sub.try_recv()
+        sample = sub.try_recv()
         if sample is None:
             return
-        try:
-            scene = decode_scene(sample.payload.to_bytes())
-            name, stopped = parse_arm_source(scene.source)
-            if name != peer.arm.name:
-                raise ObstacleSchemaError(
-                    f"capsules from {name!r} on the key of {peer.arm.name!r}"
-                )
-            obstacles = peer_obstacles_in_base(scene, self.arm.base)
-        except ObstacleSchemaError as exc:
-            peer.rejected += 1
+        was_stopped = peer.stopped
+        arrival, error = self._table.receive(peer, sample.payload.to_bytes())
+        if arrival is Arrival.REJECTED:
             now = time.monotonic_ns()
-            if now - peer.last_log_ns > _LOG_INTERVAL_NS:
-                peer.last_log_ns = now
+            if now - self._last_log_ns[peer.arm.name] > _LOG_INTERVAL_NS:
+                self._last_log_ns[peer.arm.name] = now
                 log.warning(
                     "arm link: capsules of %s rejected (%d so far): %s",
                     peer.arm.name,
                     peer.rejected,
-                    exc,
+                    error,
                 )
             return
-        if peer.scene is not None and scene.stamp_ns <= peer.scene.stamp_ns:
-            peer.out_of_order += 1
+        if arrival is Arrival.OUT_OF_ORDER:
             return
-        if peer.scene is None:
+        if arrival is Arrival.FIRST:
             log.info(
-                "arm link: first capsules of %s (%d)", peer.arm.name, len(obstacles)
+                "arm link: first capsules of %s (%d)",
+                peer.arm.name,
+                len(peer.obstacles),
             )
-        if stopped and not peer.stopped:
+        if peer.stopped and not was_stopped:
             log.info(
                 "arm link: %s stopped; its last capsules stay in force", peer.arm.name
             )
-        peer.scene = scene
-        peer.obstacles = obstacles
-        peer.stopped = stopped
-        peer.received += 1
-        self._dirty = True
 
-    def _note_stale(self, peer: _Peer, age_ns: int | None) -> None:
+    def _note_stale(self, peer: Peer, age_ns: int | None) -> None:
         stale = age_ns is None or age_ns > self.stale_ns
         if stale and not peer.stale and peer.received:
             log.warning(

@@ -209,7 +209,7 @@ class PeerTable:
         self._dirty = True
         return arrival, None
 
-    def obstacles(self, others: Sequence[Obstacle]) -> Sequence[Obstacle]:
+    def obstacles(self, others: Sequence[Obstacle]) -> tuple[Obstacle, ...]:
         """``others`` followed by every peer's capsules, the owner's base frame.
 
         The same sequence object is returned while nothing changed (neither

@@ -18,7 +18,9 @@ contact. Each emulator therefore needs the others' truth, and gives its own:
   backward difference of its centre over the ticks since the last
   publication (the emulator has no point Jacobian; one tick, 2 ms, of lag).
   Every ``truth_every``-th tick (``arm_truth_every``, 2: 250 Hz).
-* **In.** One ``RingChannel(1)`` subscriber per peer arm, ``try_recv`` once
+* **In.** The other arms are a :class:`protocol.peer_table.PeerTable`, shared
+  with the controller's arm link; this module adds its zenoh I/O. One
+  ``RingChannel(1)`` subscriber per peer arm, ``try_recv`` once
   per tick (never blocks); a message is decoded, validated and checked to
   come from the arm of its key, and taken if newer (by ``stamp_ns``); its
   capsules are turned into this arm's base frame once, on arrival.
@@ -46,28 +48,15 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, Final
 
 import numpy as np
 import zenoh
 
-from protocol.cell import (
-    ARM_OBSTACLE_ID_BASE,
-    Cell,
-    arm_obstacle_id,
-    arm_source,
-    capsule_obstacle,
-    parse_arm_source,
-)
+from protocol.cell import ARM_OBSTACLE_ID_BASE, Cell
 from protocol.keys import arm_truth_key
-from protocol.obstacles import (
-    Obstacle,
-    ObstacleSchemaError,
-    Scene,
-    decode_scene,
-    encode_scene,
-)
+from protocol.obstacles import Obstacle, ObstacleSchemaError, Vec3, encode_scene
+from protocol.peer_table import Arrival, Peer, PeerTable, capsule_scene
 from protocol.scenario_file import CellError, load_cell
 from protocol.zenoh_settings import PEER_SETTINGS
 from robot_emulator.config import EmulatorConfig
@@ -100,21 +89,6 @@ def zenoh_peer_config(listen: Sequence[str], connect: Sequence[str]) -> zenoh.Co
     for key, value in settings.items():
         config.insert_json5(key, json.dumps(value))
     return config
-
-
-@dataclass
-class _Peer:
-    name: str
-    key: str
-    sub: Any = None
-    scene: Scene | None = None
-    obstacles: tuple[Obstacle, ...] = ()
-    stopped: bool = False
-    received: int = 0
-    rejected: int = 0
-    stale: bool = False
-    age_max_ns: int = 0
-    last_log_ns: int = 0
 
 
 class PeerArmsSource:
@@ -162,19 +136,18 @@ class PeerArmsSource:
             priority=zenoh.Priority.REAL_TIME,
             express=True,
         )
-        self.peers = [
-            _Peer(p.name, arm_truth_key(cell.name, p.name)) for p in cell.peers(arm)
-        ]
-        for peer in self.peers:
-            peer.sub = session.declare_subscriber(
+        self._table = PeerTable(cell, arm, arm_truth_key)
+        self.peers = self._table.peers
+        self._subs: dict[str, Any] = {
+            peer.arm.name: session.declare_subscriber(
                 peer.key, zenoh.handlers.RingChannel(1)
             )
+            for peer in self.peers
+        }
+        self._last_log_ns = {peer.arm.name: 0 for peer in self.peers}
         self.published = 0
         self._previous_centres: np.ndarray[Any, np.dtype[np.float64]] | None = None
         self._previous_tick = 0
-        self._inner_last: Sequence[Obstacle] | None = None
-        self._merged: Sequence[Obstacle] = ()
-        self._dirty = True
         # Arm-arm statistics, from the robot's clearance one tick later.
         self._read_tick = robot.tick_count
         self.min_arm_clearance_m = math.inf
@@ -218,26 +191,18 @@ class PeerArmsSource:
         now = time.time_ns()
         for peer in self.peers:
             self._take(peer)
-            if peer.scene is not None:
-                age = now - peer.scene.stamp_ns
-                peer.age_max_ns = max(peer.age_max_ns, age)
+            age = peer.age_ns(now)
+            if age is not None:
                 stale = age > PEER_STALE_S * 1e9 and not peer.stopped
                 if stale and not peer.stale:
                     log.warning(
                         "truth of arm %s is %.1f s old; the clearance uses it",
-                        peer.name,
+                        peer.arm.name,
                         age / 1e9,
                     )
                 peer.stale = stale
         inner = self.inner.poll(tick) if self.inner is not None else ()
-        if self._dirty or inner is not self._inner_last:
-            merged = list(inner)
-            for peer in self.peers:
-                merged.extend(peer.obstacles)
-            self._merged = tuple(merged)
-            self._inner_last = inner
-            self._dirty = False
-        return self._merged
+        return self._table.obstacles(inner)
 
     def summary(self) -> dict[str, Any]:
         """The inner source's counters, the arm-arm figures and the peers' truth."""
@@ -255,7 +220,7 @@ class PeerArmsSource:
                 "first_arm_contact_s": self.first_arm_contact_s,
                 "truth_published": self.published,
                 "peer_truth": {
-                    p.name: {
+                    p.arm.name: {
                         "received": p.received,
                         "rejected": p.rejected,
                         "age_max_ms": round(p.age_max_ns / 1e6, 3),
@@ -277,7 +242,7 @@ class PeerArmsSource:
             self._publish(self.robot.tick_count + 1, stopped=True)
         except (zenoh.ZError, ObstacleSchemaError) as exc:
             log.warning("last arm truth not published: %s", exc)
-        for entity in (self._publisher, *(p.sub for p in self.peers)):
+        for entity in (self._publisher, *self._subs.values()):
             try:
                 entity.undeclare()
             except zenoh.ZError as exc:
@@ -296,64 +261,50 @@ class PeerArmsSource:
             velocities = (centres - previous) / ((tick - self._previous_tick) * self.dt)
         self._previous_centres = centres
         self._previous_tick = tick
-        base = self.arm.base
-        obstacles = []
-        for k, (p0, p1, radius) in enumerate(segments):
-            v = velocities[k]
-            obstacles.append(
-                capsule_obstacle(
-                    arm_obstacle_id(self.arm.index, k),
-                    base.point_to_world((float(p0[0]), float(p0[1]), float(p0[2]))),
-                    base.point_to_world((float(p1[0]), float(p1[1]), float(p1[2]))),
-                    float(radius),
-                    base.vector_to_world((float(v[0]), float(v[1]), float(v[2]))),
-                )
+        capsules: list[tuple[Vec3, Vec3, float]] = [
+            (
+                (float(p0[0]), float(p0[1]), float(p0[2])),
+                (float(p1[0]), float(p1[1]), float(p1[2])),
+                float(radius),
             )
-        scene = Scene(
-            self.published,
-            time.time_ns(),
-            self.time_s(tick),
-            tuple(obstacles),
-            arm_source(self.arm.name, stopped=stopped),
+            for p0, p1, radius in segments
+        ]
+        centre_velocities: list[Vec3] = [
+            (float(v[0]), float(v[1]), float(v[2])) for v in velocities
+        ]
+        scene = capsule_scene(
+            self.arm,
+            capsules,
+            centre_velocities,
+            seq=self.published,
+            stamp_ns=time.time_ns(),
+            t=self.time_s(tick),
+            stopped=stopped,
         )
         self._publisher.put(encode_scene(scene))
         self.published += 1
 
-    def _take(self, peer: _Peer) -> None:
-        sample = peer.sub.try_recv()
+    def _take(self, peer: Peer) -> None:
+        sample = self._subs[peer.arm.name].try_recv()
         if sample is None:
             return
         try:
-            scene = decode_scene(sample.payload.to_bytes())
-            name, stopped = parse_arm_source(scene.source)
-            if name != peer.name:
-                raise ObstacleSchemaError(
-                    f"truth from {name!r} on the key of {peer.name!r}"
-                )
-            obstacles = tuple(
-                self.arm.base.obstacle_to_base(o) for o in scene.obstacles
-            )
+            arrival, error = self._table.receive(peer, sample.payload.to_bytes())
         except Exception as exc:  # whatever a peer sends must not stop the robot
             peer.rejected += 1
+            arrival, error = Arrival.REJECTED, exc
+        if arrival is Arrival.REJECTED:
             now = time.monotonic_ns()
-            if now - peer.last_log_ns > _LOG_INTERVAL_NS:
-                peer.last_log_ns = now
+            if now - self._last_log_ns[peer.arm.name] > _LOG_INTERVAL_NS:
+                self._last_log_ns[peer.arm.name] = now
                 log.warning(
                     "truth of arm %s rejected (%d so far): %s",
-                    peer.name,
+                    peer.arm.name,
                     peer.rejected,
-                    exc,
+                    error,
                 )
-            return
-        if peer.scene is not None and scene.stamp_ns <= peer.scene.stamp_ns:
-            return
-        if peer.scene is None:
-            log.info("ground truth: first capsules of arm %s", peer.name)
-        peer.scene = scene
-        peer.obstacles = obstacles
-        peer.stopped = stopped
-        peer.received += 1
-        self._dirty = True
+        elif arrival is Arrival.FIRST:
+            log.info("ground truth: first capsules of arm %s", peer.arm.name)
 
     def _read_arm_clearance(self) -> None:
         """Fold the last tick's arm-arm clearance into the statistics (once)."""
@@ -422,6 +373,6 @@ def with_peer_arms(
         "ground truth: arm %s of cell %s, the true capsules of %s as obstacles",
         config.arm,
         cell.name,
-        ", ".join(p.name for p in source.peers) or "no other arm",
+        ", ".join(p.arm.name for p in source.peers) or "no other arm",
     )
     return source

@@ -5,12 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from controller.arm_link import ArmLink, arm_scene, peer_obstacles_in_base
+from controller.arm_link import ArmLink, arm_scene
 from controller.config import ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.model import RobotModel
 from protocol.cell import ARM_OBSTACLE_ID_BASE
 from protocol.config import ConfigError
+from protocol.peer_table import obstacles_in_base
 from protocol.robots import get_description
 from protocol.scenario_file import load_cell
 from robot_emulator.config import load_config as load_emulator_config
@@ -103,6 +104,6 @@ def test_the_scene_matches_the_emulators_kinematics_in_the_world() -> None:
         assert o.size[0] == radius
         assert o.velocity == (0.0, 0.0, 0.0)
     # In its own base frame the capsules are where the model has them.
-    back = peer_obstacles_in_base(scene, left.base)
+    back = obstacles_in_base(scene, left.base)
     for o, (p0, p1, _r) in zip(back, truth, strict=True):
         assert np.allclose(o.position, 0.5 * (p0 + p1), atol=1e-9)
