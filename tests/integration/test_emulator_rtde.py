@@ -20,6 +20,7 @@ from protocol.rtde import (
     RequestProtocolVersionReply,
     TextMessage,
 )
+from robot_emulator.robot import TIMESTAMP_AT_START_S
 from tests.support.processes import REPO, EmulatorProcess
 from tests.support.rtde_client import RtdeTestClient
 
@@ -37,11 +38,23 @@ def _steps(samples: list[dict[str, object]]) -> list[float]:
     return [round(b - a, 9) for a, b in itertools.pairwise(ts)]
 
 
-def test_sigterm_exits_zero_with_summary(emulator: EmulatorProcess) -> None:
+def test_sigterm_exits_zero_with_a_summary_that_counts_the_ticks_served(
+    emulator: EmulatorProcess,
+) -> None:
+    # Stop only after a package has shown ticks running: a SIGTERM right after
+    # "ready" may land before the first tick (0 ticks, seen under CPU load).
+    with _client(emulator) as client:
+        client.handshake()
+        assert client.setup_outputs(["timestamp"], 500.0).accepted
+        assert client.start()
+        timestamp = client.receive()["timestamp"]
+    ticks_by_then = round((timestamp - TIMESTAMP_AT_START_S) / DT)
     assert emulator.stop() == 0
     summary = emulator.summary()
-    assert summary["ticks"] > 0
-    assert "tick_period_us" in summary
+    assert ticks_by_then >= 1
+    assert summary["ticks"] >= ticks_by_then
+    assert summary["packages_sent"] >= 1
+    assert summary["tick_period_us"]["count"] == summary["ticks"] - 1
 
 
 def test_port_taken_gives_clear_error(emulator: EmulatorProcess) -> None:

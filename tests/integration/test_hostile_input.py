@@ -239,22 +239,31 @@ def test_unsafe_command_schedule_is_refused_counted_and_decelerates(
                     break
             assert state["actual_qd"] == pytest.approx(CRUISE, abs=1e-9), name
             last_good = d.cmd_seq
+            applied_before = state[cc.APPLIED_CMD_SEQ_REGISTER]
             d.cmd_seq += 1
             d.rtde.send_inputs(
                 d.rid, [d.cmd_seq, state[cc.STATE_SEQ_REGISTER], mode, *qd, accel]
             )
             speeds = []
+            applied = set()
             for _ in range(300):  # no command: 0.4 rad/s at 10 rad/s^2 is 40 ms
                 state = mon.see(d.state())
                 speeds.append(max(abs(x) for x in state["actual_qd"]))
                 rejected = state[cc.REJECTED_COMMANDS_REGISTER] == refusals
+                if rejected:
+                    applied.add(state[cc.APPLIED_CMD_SEQ_REGISTER])
                 if rejected and speeds[-1] == 0.0:
                     break
             assert state[cc.PROGRAM_STATUS_REGISTER] == cc.ProgramStatus.REJECTED, name
             assert state[cc.REJECTED_COMMANDS_REGISTER] == refusals, name
-            # a cruise command stays in force (the last one, or the one before
-            # when both it and the hostile one arrived within one cycle)
-            assert last_good - 1 <= state[cc.APPLIED_CMD_SEQ_REGISTER] <= last_good
+            # The refused command changes nothing in force: one cruise command
+            # stays applied, not older than the one applied when the hostile
+            # one was sent. Which one it is depends on the client's timing:
+            # the registers hold the last package that arrived before a tick,
+            # so cruise commands sent in a burst (a client catching up on
+            # queued state packages) may all be overwritten before any tick.
+            assert len(applied) == 1, (name, applied)
+            assert applied_before <= applied.pop() <= last_good, name
             assert all(b <= a + EPS for a, b in itertools.pairwise(speeds))
             step = cc.DEFAULT_STOP_DECELERATION * DT
             assert speeds[0] >= max(CRUISE) - 2 * step - EPS, "no jump to rest"

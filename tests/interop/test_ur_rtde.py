@@ -49,6 +49,10 @@ STATUS_POWER_ON = 1 << 0
 STATUS_PROGRAM_RUNNING = 1 << 1
 SAFETY_BIT_NORMAL = 1 << 0
 SAFETY_BIT_PROTECTIVE_STOP = 1 << 2
+WATCHDOG_SEEN_WITHIN_S = 0.05
+"""How long after the watchdog trips this test may take to see it [s]: the
+receive interface's 2 ms packages and a 1 ms poll, with room for a loaded
+machine."""
 JOINT_LIMIT_RAD = 2 * math.pi
 """UR5e joint range is +/-360 deg [rad]."""
 FLAGS = rtde_control.RTDEControlInterface
@@ -171,9 +175,10 @@ def test_receive_reports_the_idle_robot(clients: Clients) -> None:
     assert not r.isEmergencyStopped()
     assert r.getSpeedScaling() == pytest.approx(1.0)
     assert r.getTargetSpeedFraction() == pytest.approx(1.0)
-    # e-Series 5.11: payload fields are in the default recipe (version-gated).
-    assert r.getPayload() >= 0.0
-    assert len(r.getPayloadInertia()) == 6
+    # e-Series 5.11: payload fields are in the default recipe (version-gated);
+    # the emulated arm carries no payload.
+    assert r.getPayload() == 0.0
+    assert list(r.getPayloadInertia()) == [0.0] * 6
 
 
 def test_receive_tcp_pose_is_the_forward_kinematics_of_actual_q(
@@ -299,9 +304,11 @@ def test_control_async_movej_can_be_stopped_with_stopj(clients: Clients) -> None
     c = clients.control()
     target = list(HOME_Q)
     target[0] += 0.2
+    # 0.2 rad at 1.4 rad/s^2 never reaches 1.05 rad/s: 2 sqrt(0.2 / 1.4) s.
+    move_s = 2.0 * math.sqrt(0.2 / 1.4)
     start = time.monotonic()
     assert c.moveJ(target, 1.05, 1.4, True)
-    assert time.monotonic() - start < 0.3  # returns before the move ends
+    assert time.monotonic() - start < move_s  # returns before the move ends
     time.sleep(0.2)
     assert r.getActualQd()[0] > 0.05, r.getActualQd()
     c.stopJ(0.5)
@@ -324,7 +331,7 @@ def test_control_async_movej_reports_progress_while_running(
     assert wait_until(
         lambda: c.getAsyncOperationProgressEx().isAsyncOperationRunning(), 0.5
     ), (c.getAsyncOperationProgress(), r.getActualQd())
-    assert c.getAsyncOperationProgress() >= 0
+    assert c.getAsyncOperationProgress() == 0  # running; moveJ reports no steps
     assert wait_until(
         lambda: not c.getAsyncOperationProgressEx().isAsyncOperationRunning(), 2.0
     )
@@ -368,7 +375,9 @@ def test_control_watchdog_stops_the_program_when_not_kicked(
     stream(lambda: c.speedJ(qd, 4.0, 0.002), 0.2)  # every command is a kick
     # kickWatchdog alone keeps the program (and the last speed) alive.
     stream(c.kickWatchdog, 0.3, 0.02)
+    # The last kick: the emulator sees it no earlier than it is sent.
     last_kick = time.monotonic()
+    assert c.kickWatchdog()
     assert c.isProgramRunning()
     assert close(r.getActualQd(), qd)
     samples: list[tuple[float, int, float]] = []
@@ -380,7 +389,9 @@ def test_control_watchdog_stops_the_program_when_not_kicked(
     tripped = [t for t, state, _ in samples if state == RUNTIME_STOPPED]
     assert tripped, samples[-5:]
     delay = tripped[0] - last_kick
-    assert 1.0 / frequency * 0.5 < delay < 1.0 / frequency + 0.3, delay
+    # Never before a whole watchdog period without a kick; after it, within
+    # a tick plus the time this poll takes to see the state [s].
+    assert 1.0 / frequency <= delay < 1.0 / frequency + WATCHDOG_SEEN_WITHIN_S, delay
     # The arm decelerates to rest (speeds between full and zero are seen).
     assert any(0.0 < v < qd[0] - 1e-6 for _, _, v in samples), samples
     assert wait_until(lambda: close(r.getActualQd(), [0.0] * 6), 0.5)
@@ -674,7 +685,7 @@ def test_cb3_receive_streams_at_125_hz(clients: Clients) -> None:
     r = clients.receive()
     assert close(r.getActualQ(), HOME_Q, 1e-12)
     assert r.getRobotMode() == ROBOT_MODE_RUNNING
-    assert len(r.getPayloadInertia()) == 6  # 3.15 has payload_inertia
+    assert list(r.getPayloadInertia()) == [0.0] * 6  # 3.15 has payload_inertia
     timestamps, wall_s = sample_timestamps(r, 0.5)
     assert_timestamp_steps(timestamps, wall_s, CB3_PERIOD_S)
 

@@ -1,5 +1,6 @@
 """Ground-truth clearance: distances against independent references, statistics,
-the robot hook and the obstacle sources.
+the robot hook and the scenario obstacle source (the feed source, which opens
+zenoh, is tested in tests/integration/test_feed_source.py).
 
 References are independent of :mod:`robot_emulator.clearance`: dense sampling of
 the segments with a plain point-to-shape distance (the sampled minimum exceeds
@@ -12,9 +13,8 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 import timeit
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from functools import partial
 from typing import Any
 
@@ -22,11 +22,9 @@ import coal
 import numpy as np
 import numpy.typing as npt
 import pytest
-import zenoh
 
 from protocol.command_channel import CLEARANCE_REGISTER
-from protocol.keys import scene_key
-from protocol.obstacles import Obstacle, Scene, Shape, encode_scene
+from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E
 from robot_emulator.clearance import (
     NO_OBSTACLES,
@@ -39,10 +37,8 @@ from robot_emulator.clearance import (
 )
 from robot_emulator.kinematics import Kinematics
 from robot_emulator.obstacle_source import (
-    FeedSource,
     ScenarioSource,
     start_tick_for,
-    zenoh_feed_config,
 )
 from robot_emulator.robot import Robot, RobotIdentity
 
@@ -470,56 +466,6 @@ def test_scenario_source_survives_a_failing_scenario(
     assert source.errors == 100
     assert len([r for r in caplog.records if "scenario failed" in r.message]) == 1
     assert source.summary() == {"scenario_errors": 100}
-
-
-@pytest.fixture
-def zenoh_session() -> Iterator[zenoh.Session]:
-    """A zenoh session with no endpoints: publishes to itself, no sockets."""
-    session = zenoh.open(zenoh_feed_config(()))
-    yield session
-    session.close()  # type: ignore[no-untyped-call]
-
-
-def _wait_for(source: FeedSource, tick: int, count: int) -> Sequence[Obstacle]:
-    deadline = time.monotonic() + 5.0
-    while True:
-        obstacles = source.poll(tick)
-        if source.received + source.rejected >= count:
-            return obstacles
-        assert time.monotonic() < deadline, "sample never arrived"
-        time.sleep(0.001)
-
-
-def test_feed_source_keeps_latest_scene_and_counts_rejects(
-    zenoh_session: zenoh.Session, caplog: pytest.LogCaptureFixture
-) -> None:
-    key = scene_key("unit-feed")
-    wall = [0]
-    source = FeedSource(zenoh_session, key, wall_clock=lambda: wall[0])
-    assert source.poll(1) == ()
-    assert source.age_s() is None
-    scene = Scene(1, 1_000_000_000, 0.0, (sphere(5, (0.1, 0.2, 0.3)),), "test")
-    wall[0] = 1_250_000_000
-    zenoh_session.put(key, encode_scene(scene))
-    assert _wait_for(source, 2, 1) == scene.obstacles
-    assert source.age_s() == pytest.approx(0.25)
-    caplog.set_level(logging.WARNING)
-    zenoh_session.put(key, b"\x93not a scene")
-    assert _wait_for(source, 3, 2) == scene.obstacles  # the old scene stays
-    zenoh_session.put(key, b"\xc1")
-    _wait_for(source, 4, 3)
-    assert source.rejected == 2 and source.received == 1
-    rejected_logs = [r for r in caplog.records if "rejected" in r.message]
-    assert len(rejected_logs) == 1  # at most one line a second
-    wall[0] = 3_000_000_000
-    source.poll(5)
-    assert any("stale" in r.message for r in caplog.records)
-    summary: dict[str, Any] = source.summary()
-    assert summary["feed_scenes_received"] == 1
-    assert summary["feed_rejected"] == 2
-    assert summary["feed_scene_age_max_s"] == pytest.approx(2.0)
-    source.close()
-    source.close()
 
 
 # ------------------------------------------------------------- cost
