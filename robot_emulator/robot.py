@@ -311,10 +311,6 @@ class Robot:
             del self._owners[name]
         return freed
 
-    def owner_of(self, name: str) -> int | None:
-        """The connection that owns input ``name``, if any."""
-        return self._owners.get(name)
-
     # --------------------------------------------------------------- inputs
     def apply_inputs(
         self, names: Sequence[str], values: Sequence[Value], now_ns: int

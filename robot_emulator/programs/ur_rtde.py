@@ -55,7 +55,6 @@ REALTIME: Final = frozenset(
     {6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 )
 """Commands ur_rtde's script processes every cycle (rtde-reference.md §3.4)."""
-MODELLED_REALTIME: Final = frozenset({SPEEDJ, SERVOJ})
 ASYNC_RUNNING_BIT: Final = 1 << 15
 ASYNC_FINISHED: Final = -1
 ASYNC_COUNTER_MODULO: Final = 128

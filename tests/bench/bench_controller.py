@@ -22,12 +22,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from controller.loop import ControlStep, task_reference
+from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.strategies import REGISTRY, build_strategy
 from deploy.launcher import RunOptions, launch
 from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E
+from tests.support.references import task_reference
 
 COUNTS = (1, 8, 10, 50, 100)
 

@@ -16,12 +16,12 @@ from functools import lru_cache
 import numpy as np
 import numpy.typing as npt
 
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.strategies.base import TaskReference
 from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E, RobotDescription
 from robot_emulator.kinematics import capsule_segments_in_base
+from tests.support.references import task_reference
 
 Array = npt.NDArray[np.float64]
 

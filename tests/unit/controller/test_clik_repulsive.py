@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from controller.geometry import compute_pairs, compute_scene
-from controller.loop import ControlStep, task_reference
+from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.simulate import SimulationResult, simulate
 from controller.strategies.base import KinematicState
@@ -31,6 +31,7 @@ from controller.strategies.clik_repulsive import (
 )
 from protocol.config import ConfigError
 from protocol.robots import UR5E
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

@@ -12,7 +12,6 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from controller.geometry import DistancePair, compute_pairs, compute_scene
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.self_collision import SelfCollision
 from controller.simulate import simulate
@@ -37,6 +36,7 @@ from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E
 from protocol.robots.description import Capsule, RobotDescription
 from protocol.scenario_file import load_scenario
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

@@ -21,7 +21,7 @@ import time
 import numpy as np
 import pytest
 
-from controller.loop import ControlStep, task_reference
+from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.strategies.clik_repulsive import (
     ClikRepulsive,
@@ -30,6 +30,7 @@ from controller.strategies.clik_repulsive import (
 )
 from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import DT, HOME, home_pose, sphere
 
 CYCLES = 3000

@@ -8,13 +8,14 @@ import numpy as np
 import pytest
 
 from controller.geometry import compute_scene
-from controller.loop import ControlStep, task_reference
+from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.simulate import NO_OBSTACLE, simulate
 from controller.strategies import build_strategy
 from controller.strategies.base import KinematicState
 from controller.strategies.clik_repulsive import ClikRepulsive
 from protocol.robots import UR5E
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

@@ -11,7 +11,6 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from controller.geometry import DistancePair, DistanceScene, compute_scene
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.simulate import simulate
 from controller.strategies.base import KinematicState, TaskReference
@@ -27,6 +26,7 @@ from controller.strategies.null_space import (
 from protocol.config import ConfigError
 from protocol.robots import UR5E
 from protocol.scenario_file import load_scenario
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

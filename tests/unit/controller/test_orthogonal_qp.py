@@ -16,7 +16,6 @@ import pytest
 
 import controller.strategies.orthogonal_qp as oqp
 from controller.geometry import DistanceScene, compute_scene
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.qp import (
     Bounds,
@@ -47,6 +46,7 @@ from controller.strategies.orthogonal_qp import (
 from protocol.config import ConfigError
 from protocol.obstacles import Obstacle
 from protocol.robots import UR5E, Capsule, RobotDescription
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from controller.geometry import compute_scene
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.simulate import simulate
 from controller.strategies.base import KinematicState
@@ -22,6 +21,7 @@ from controller.strategies.potential_field import (
 from protocol.config import ConfigError
 from protocol.obstacles import Obstacle
 from protocol.robots import UR5E
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from controller.geometry import compute_scene
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.simulate import simulate
 from controller.strategies import REGISTRY, build_strategy
@@ -27,6 +26,7 @@ from controller.strategies.base import AvoidanceStrategy, KinematicState
 from protocol.config import ConfigError
 from protocol.robots import IIWA7, UR5E, RobotDescription
 from robot_emulator.kinematics import link_transforms
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     HOME,

@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from controller.geometry import compute_pairs, compute_scene
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.self_collision import SelfCollision, self_obstacle_id
 from controller.simulate import simulate
@@ -26,6 +25,7 @@ from controller.strategies.task_switching import (
 )
 from protocol.config import ConfigError
 from protocol.robots import UR5E
+from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
     Array,
