@@ -369,17 +369,18 @@ def test_a_second_client_cannot_take_or_drive_the_command_registers(
     assert summary["rejected_commands"] == 0
 
 
-# ------------------------------------------------------------ regressions
-def test_subnormal_output_frequency_and_forged_log_lines(
+# ------------------------------------------------ edge values and log lines
+def test_subnormal_output_frequency_streams_and_client_text_cannot_forge_log_lines(
     emulator: EmulatorProcess,
 ) -> None:
-    """Two holes found while writing these tests (robot_emulator/server.py).
+    """A subnormal frequency and control characters in client text.
 
-    A frequency of 5e-324 Hz passed the (0, 500] check and then overflowed the
-    decimation (``int(inf)``): the connection died with an internal error
-    after its recipe had been accepted. And client text went into the log
-    verbatim, so a newline in a text message or a variable name forged lines
-    (here a fake ``ready:``, which tests/support/processes.py itself parses).
+    A frequency of 5e-324 Hz is inside (0, 500] and is accepted; its
+    decimation (``500 / 5e-324`` is infinite) is capped, so the connection
+    streams and lives on rather than dying with an internal error. Client
+    text is logged escaped, so a newline in a text message or a variable name
+    cannot forge a line (here a fake ``ready:``, which
+    tests/support/processes.py itself parses).
     """
     with RtdeTestClient(emulator.host, emulator.port()) as c:
         c.handshake()
