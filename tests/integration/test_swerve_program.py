@@ -109,7 +109,11 @@ def test_speedj_tracked_with_latency_and_no_late_commands(driver: Driver) -> Non
     driver.emu.stop()
     summary = driver.emu.summary()
     lat = summary["control_latency_us"]
-    assert lat["count"] >= 390
+    # Every command is taken at a tick (fresh, with a latency) or overwritten
+    # by the next before any tick (skipped: a client catching up after a stall).
+    assert summary["commands_received"] == driver.cmd_seq
+    assert summary["fresh_commands"] + summary["skipped_commands"] == driver.cmd_seq
+    assert lat["count"] == summary["fresh_commands"]
     assert 0 < lat["p50"] < 2000, "a loopback echo is far below one cycle"
     # On a loaded 2-core VM a few commands can miss their cycle; most must not.
     assert summary["late_commands"] <= 0.05 * summary["fresh_commands"]
