@@ -67,7 +67,8 @@ from protocol import command_channel as cc
 from protocol.config import project_version
 from protocol.realtime import Scheduling, current_scheduling
 from protocol.robots import get_description
-from protocol.scenario import Scenario, load_scenario
+from protocol.scenario import Scenario
+from protocol.scenario_file import load_scenario
 
 __all__ = ["run"]
 

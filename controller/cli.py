@@ -17,7 +17,7 @@ from protocol.config import (
     setting,
 )
 from protocol.realtime import enter_realtime
-from protocol.scenario import ScenarioError
+from protocol.scenario_file import ScenarioError
 
 __all__ = ["config_from_args", "main"]
 

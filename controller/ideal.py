@@ -24,7 +24,7 @@ from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from protocol.config import project_version
 from protocol.robots import get_description
-from protocol.scenario import load_scenario
+from protocol.scenario_file import load_scenario
 
 __all__ = ["run_ideal"]
 

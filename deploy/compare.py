@@ -55,8 +55,7 @@ import numpy as np
 from deploy.cell import CellOptions, run_cell
 from deploy.launcher import RunOptions, launch
 from deploy.rundir import link_latest, stamped_dir
-from protocol.cell import load_cell
-from protocol.scenario import ScenarioError, load_scenario
+from protocol.scenario_file import ScenarioError, load_cell, load_scenario
 from protocol.stats import percentile
 
 __all__ = [

@@ -12,7 +12,7 @@ from obstacle_feed.errors import ConfigError, FeedError
 from protocol.config import add_config_arguments, configure_logging
 from protocol.keys import DEFAULT_CELL
 from protocol.realtime import enter_realtime
-from protocol.scenario import ScenarioError, list_scenarios
+from protocol.scenario_file import ScenarioError, list_scenarios
 
 __all__ = ["main"]
 

@@ -36,7 +36,8 @@ from protocol.config import project_version, to_table
 from protocol.keys import scene_key
 from protocol.realtime import Scheduling, current_scheduling
 from protocol.robots import get_description
-from protocol.scenario import Scenario, ScenarioError, load_scenario
+from protocol.scenario import Scenario
+from protocol.scenario_file import ScenarioError, load_scenario
 from protocol.stats import summarize
 from robot_emulator.config import (
     DEFAULT_ROBOT,

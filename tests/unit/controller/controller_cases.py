@@ -17,13 +17,13 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from controller.loop import task_reference
 from controller.model import RobotModel
 from controller.strategies.base import TaskReference
 from protocol.config import Layer, build
 from protocol.obstacles import Obstacle, Shape
 from protocol.robots import UR5E, RobotDescription
 from robot_emulator.kinematics import capsule_segments_in_base
+from tests.support.references import task_reference
 
 Array = npt.NDArray[np.float64]
 P = TypeVar("P")
