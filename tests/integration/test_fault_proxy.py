@@ -181,8 +181,11 @@ def test_stall_holds_a_direction_then_releases_it(
     assert max(held_rx) - min(held_rx) < 0.01
     s = json.loads(summary.read_text())["directions"]
     assert s["up"]["stalls"] == 1 and s["down"]["stalls"] == 0
-    # Every message sent in the 200 ms window, even those held < 20 ms.
-    assert abs(s["up"]["stalled"] - 100) <= 3
+    # Every message sent in the 200 ms window, even those held < 20 ms: counted
+    # from the send times (a loaded sender sends fewer than one per 2 ms).
+    window_start = sent[int(np.flatnonzero(held)[0])]
+    in_window = sum(window_start <= t < window_start + 0.2 for t in sent)
+    assert abs(s["up"]["stalled"] - in_window) <= 3, (s["up"]["stalled"], in_window)
     assert held.sum() <= s["up"]["stalled"]
 
 
