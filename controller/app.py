@@ -63,12 +63,12 @@ from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
-from protocol import command_channel as cc
-from protocol.config import project_version
-from protocol.realtime import Scheduling, current_scheduling
-from protocol.robots import get_description
-from protocol.scenario import Scenario
-from protocol.scenario_file import load_scenario
+from protocol.process.config import project_version
+from protocol.process.realtime import Scheduling, current_scheduling
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import get_description
+from protocol.world.scenario import Scenario
+from protocol.world.scenario_file import load_scenario
 
 __all__ = ["run"]
 

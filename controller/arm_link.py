@@ -4,7 +4,7 @@ The only zenoh code in the controller besides :mod:`controller.obstacle_subscrib
 
 Theory of operation
 -------------------
-A cell (:mod:`protocol.cell`) places several arms in one world frame. Each
+A cell (:mod:`protocol.world.cell`) places several arms in one world frame. Each
 arm's controller runs an :class:`ArmLink` beside its obstacle subscriber, with
 its own zenoh session: it **listens** on its own endpoint and **connects** to
 every other arm's (peers linked only through a third peer receive nothing, so
@@ -15,18 +15,18 @@ code relies on").
   at 500 Hz, the feed's rate) :meth:`ArmLink.cycle` places the arm's capsules at the
   *measured* joint positions ``q`` with its own :class:`RobotModel` (not the
   strategy's, which it never touches), turns them into the world frame and
-  publishes them as a :class:`protocol.obstacles.Scene` on
-  :func:`protocol.keys.arm_capsules_key`: one capsule obstacle per link
+  publishes them as a :class:`protocol.wire.obstacles.Scene` on
+  :func:`protocol.wire.keys.arm_capsules_key`: one capsule obstacle per link
   capsule (a sphere for a point capsule), id
-  :func:`protocol.cell.arm_obstacle_id`, ``source`` the arm's name, and as
+  :func:`protocol.world.cell.arm_obstacle_id`, ``source`` the arm's name, and as
   velocity the capsule centre's linear velocity ``J_0p(c) qd`` from the
   point Jacobian at the measured ``q`` and ``qd`` (no finite differences: no
   lag, no noise), in the world frame. ``stamp_ns`` is the wall clock.
-* **In.** The other arms are a :class:`protocol.peer_table.PeerTable`, shared
+* **In.** The other arms are a :class:`protocol.world.peer_table.PeerTable`, shared
   with the emulator's ground truth; this module adds its zenoh I/O and its
   staleness policy. One ``RingChannel(1)`` subscriber per peer arm, polled with
   ``try_recv`` once per cycle (never blocks). A message is decoded and
-  validated (:func:`protocol.obstacles.decode_scene`), must come from the arm
+  validated (:func:`protocol.wire.obstacles.decode_scene`), must come from the arm
   whose key it arrived on, and must be newer than the one in force (by
   ``stamp_ns``); its obstacles are turned into this arm's base frame once,
   on arrival. :meth:`ArmLink.obstacles` appends them to the feed's
@@ -36,7 +36,7 @@ code relies on").
   stale, and :meth:`ArmLink.cycle` returns an age over the limit (or None)
   so that the app's stale policy brings the arm to rest, and resumes when
   the peer is back. One exception: a peer that *said it stopped* (its last
-  message is marked :func:`protocol.cell.arm_source` ``stopped=True``,
+  message is marked :func:`protocol.world.cell.arm_source` ``stopped=True``,
   sent when its scenario ended with the arm brought to rest) keeps its last
   capsules in force for good, as a static obstacle: an arm at rest whose
   controller has gone is where it stopped.
@@ -60,13 +60,19 @@ import zenoh
 from controller.config import ControllerConfig
 from controller.errors import ControllerError
 from controller.model import RobotModel
-from protocol.cell import Cell, CellArm
-from protocol.keys import arm_capsules_key
-from protocol.obstacles import Obstacle, ObstacleSchemaError, Scene, Vec3, encode_scene
-from protocol.peer_table import Arrival, Peer, PeerTable, capsule_scene
-from protocol.robots import RobotDescription
-from protocol.scenario_file import CellError, load_cell
-from protocol.zenoh_settings import PEER_SETTINGS
+from protocol.process.zenoh_settings import PEER_SETTINGS
+from protocol.wire.keys import arm_capsules_key
+from protocol.wire.obstacles import (
+    Obstacle,
+    ObstacleSchemaError,
+    Scene,
+    Vec3,
+    encode_scene,
+)
+from protocol.world.cell import Cell, CellArm
+from protocol.world.peer_table import Arrival, Peer, PeerTable, capsule_scene
+from protocol.world.robots import RobotDescription
+from protocol.world.scenario_file import CellError, load_cell
 
 __all__ = ["ArmLink", "arm_scene", "zenoh_arm_config"]
 

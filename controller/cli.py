@@ -10,14 +10,14 @@ from controller import app, ideal
 from controller.config import MODES, ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.strategies import REGISTRY
-from protocol.config import (
+from protocol.process.config import (
     ConfigError,
     add_config_arguments,
     configure_logging,
     setting,
 )
-from protocol.realtime import enter_realtime
-from protocol.scenario_file import ScenarioError
+from protocol.process.realtime import enter_realtime
+from protocol.world.scenario_file import ScenarioError
 
 __all__ = ["config_from_args", "main"]
 

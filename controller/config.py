@@ -1,6 +1,6 @@
 """The controller's configuration: defaults in code, a TOML table, then flags.
 
-Loaded by the one loader of :mod:`protocol.config` from the ``[controller]``
+Loaded by the one loader of :mod:`protocol.process.config` from the ``[controller]``
 table of a deployment file, ``--set`` and the named flags. The strategy is
 either the shorthand ``strategy = "<name>"`` or the table form::
 
@@ -33,7 +33,7 @@ from controller.strategies import (
 )
 from controller.strategies.clik_repulsive import ClikRepulsive
 from controller.strategies.params import Mode
-from protocol.config import (
+from protocol.process.config import (
     COMMAND_LINE,
     NOT_A_KEY,
     ConfigError,
@@ -43,7 +43,7 @@ from protocol.config import (
     read_text,
     to_table,
 )
-from protocol.realtime import MAX_PRIORITY
+from protocol.process.realtime import MAX_PRIORITY
 
 __all__ = [
     "MODES",
@@ -101,11 +101,11 @@ class ControllerConfig:
             states"). Off by default: on a 2-core machine that core is taken
             from the other processes.
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.realtime`), zenoh's threads included; 0 leaves
+            (:mod:`protocol.process.realtime`), zenoh's threads included; 0 leaves
             the scheduler alone. Under the emulator's (the robot) and above
             the feed's.
         cell_file: A cell of several arms: a cell name or file
-            (:mod:`protocol.cell`); with ``arm``, this controller publishes
+            (:mod:`protocol.world.cell`); with ``arm``, this controller publishes
             its arm's link capsules and avoids the other arms
             (:mod:`controller.arm_link`). None = a single arm.
         arm: This controller's arm in ``cell_file``.

@@ -2,7 +2,7 @@ r"""Robot-obstacle distance pairs: every capsule against every obstacle, once a 
 
 :func:`compute_scene` takes the :class:`~controller.model.RobotModel` (after
 ``model.update(q)``) and the obstacles of one
-:class:`protocol.obstacles.Scene`, and returns a :class:`DistanceScene`: the
+:class:`protocol.wire.obstacles.Scene`, and returns a :class:`DistanceScene`: the
 distances, witness points and normals of all ``N x m`` pairs (``N``
 obstacles, ``m`` capsules) as arrays, computed without any Jacobian. Indexing
 the scene (``scene[i]``) builds one :class:`DistancePair` with the linear
@@ -87,7 +87,7 @@ import pinocchio as pin
 from controller.arrays import IndexArray, Matrix, Vector
 from controller.errors import ControllerError
 from controller.model import CapsuleSegments, RobotModel
-from protocol.obstacles import Obstacle, Shape
+from protocol.wire.obstacles import Obstacle, Shape
 
 __all__ = [
     "DistancePair",

@@ -22,9 +22,9 @@ from controller.runlog import CycleLog
 from controller.simulate import simulate
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
-from protocol.config import project_version
-from protocol.robots import get_description
-from protocol.scenario_file import load_scenario
+from protocol.process.config import project_version
+from protocol.world.robots import get_description
+from protocol.world.scenario_file import load_scenario
 
 __all__ = ["run_ideal"]
 

@@ -27,7 +27,7 @@ from controller.strategies.base import (
     StepResult,
     TaskReference,
 )
-from protocol.obstacles import Obstacle
+from protocol.wire.obstacles import Obstacle
 
 __all__ = ["ControlStep"]
 

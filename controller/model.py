@@ -1,7 +1,7 @@
 r"""The controller's kinematic and collision model: pinocchio + coal from a DH table.
 
 :meth:`RobotModel.from_description` builds a :class:`pinocchio.Model` from the
-standard-DH table of a :class:`~protocol.robots.RobotDescription` and a
+standard-DH table of a :class:`~protocol.world.robots.RobotDescription` and a
 :class:`pinocchio.GeometryModel` of :class:`coal.Capsule` s from its capsules.
 The emulator computes its own FK from the same table with numpy
 (``robot_emulator.kinematics``); a unit test holds the two together to 1e-9.
@@ -59,7 +59,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from controller.arrays import IndexArray, Matrix, Vector
-from protocol.robots import RobotDescription
+from protocol.world.robots import RobotDescription
 
 __all__ = ["BASE_FRAME", "TOOL_FRAME", "CapsuleSegments", "RobotModel"]
 

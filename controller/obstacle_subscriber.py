@@ -7,7 +7,7 @@ sample; the control loop calls :meth:`ObstacleSubscriber.poll` once per cycle,
 which never blocks (a plain callback runs on its own thread and contends for
 the GIL with a busy loop; ``try_recv`` does not: docs/architecture.md, "Zenoh:
 what the code relies on"). Each sample is
-decoded and validated by :func:`protocol.obstacles.decode_scene`; a rejected one
+decoded and validated by :func:`protocol.wire.obstacles.decode_scene`; a rejected one
 is counted and logged at most once a second and the previous scene stays in
 force (its age keeps growing, so the stale policy still applies).
 
@@ -29,9 +29,9 @@ from typing import Final
 import zenoh
 
 from controller.errors import ControllerError
-from protocol.keys import scene_key
-from protocol.obstacles import ObstacleSchemaError, Scene, decode_scene
-from protocol.zenoh_settings import subscriber_settings
+from protocol.process.zenoh_settings import subscriber_settings
+from protocol.wire.keys import scene_key
+from protocol.wire.obstacles import ObstacleSchemaError, Scene, decode_scene
 
 __all__ = ["ObstacleSubscriber", "zenoh_config"]
 
@@ -46,8 +46,9 @@ def zenoh_config(connect: Sequence[str], file: str | None = None) -> zenoh.Confi
     Args:
         connect: Endpoints of the feed.
         file: A json5 file to start from instead of the embedded settings (a
-            peer that only connects to the feed, :mod:`protocol.zenoh_settings`);
-            its connect endpoints are replaced by ``connect`` when given.
+            peer that only connects to the feed,
+            :mod:`protocol.process.zenoh_settings`); its connect endpoints are
+            replaced by ``connect`` when given.
 
     Raises:
         ControllerError: The file cannot be loaded or zenoh refuses a value.

@@ -12,9 +12,9 @@ Setup follows what real clients do (docs/protocol.md, "What real clients
 expect"): ``V`` (protocol 2), ``v``, one output recipe with the state and the
 swerve channel outputs, one input recipe with the command registers (both
 sized by the arm's joint count: exactly the standard map for six joints, the
-extension of :mod:`protocol.command_channel` otherwise) (``IN_USE`` means
+extension of :mod:`protocol.rtde.command_channel` otherwise) (``IN_USE`` means
 another client owns them: a clear error), then the program: if
-``swerve_control`` is not running the link sends ``protocol.urscript``'s
+``swerve_control`` is not running the link sends ``protocol.rtde.urscript``'s
 program to the script port (30003) and waits for ``runtime_state`` PLAYING,
 then ``S``.
 
@@ -37,7 +37,6 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.errors import RobotLinkError
-from protocol import command_channel as cc
 from protocol.rtde import (
     ConnectionClosed,
     ControlPackagePause,
@@ -61,7 +60,8 @@ from protocol.rtde import (
     RTDEConnection,
     TextMessage,
 )
-from protocol.urscript import load_swerve_program
+from protocol.rtde import command_channel as cc
+from protocol.rtde.urscript import load_swerve_program
 
 __all__ = ["STATE_FIELDS", "RobotState", "RtdeLink", "state_fields"]
 
@@ -93,7 +93,7 @@ def state_fields(dof: int) -> tuple[str, ...]:
     """The output recipe the controller subscribes to, for ``dof`` joints.
 
     The standard fields, the channel outputs (with the joint-count extension
-    of :mod:`protocol.command_channel` when ``dof != 6``) and the emulator's
+    of :mod:`protocol.rtde.command_channel` when ``dof != 6``) and the emulator's
     clearance register; exactly :data:`STATE_FIELDS` for ``dof == 6``.
 
     Raises:
@@ -168,7 +168,7 @@ class RtdeLink:
         spin_us: Poll without sleeping this long before each state is due [µs];
             0 sleeps in ``select`` only.
         dof: Joints of the arm; other than six uses the channel's joint-count
-            extension (:mod:`protocol.command_channel`).
+            extension (:mod:`protocol.rtde.command_channel`).
 
     Raises:
         ValueError: If the channel cannot carry ``dof`` joints.

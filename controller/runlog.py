@@ -34,7 +34,7 @@ from typing import Any, Final
 
 import numpy as np
 
-from protocol.stats import summarize
+from protocol.process.stats import summarize
 
 __all__ = ["COLUMNS", "CycleLog"]
 
@@ -104,5 +104,5 @@ class CycleLog:
 def stats(
     values: np.ndarray[Any, np.dtype[np.float64]],
 ) -> dict[str, float | int | None]:
-    """Count, p50, p99 and max of the finite values (``protocol.stats.summarize``)."""
+    """Count, p50, p99 and max of the finite values (``protocol.process.stats``)."""
     return summarize(values.tolist())

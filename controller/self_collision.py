@@ -29,9 +29,9 @@ line (code names in brackets):
 
 Pair selection: :func:`select_pairs`
 -------------------------------------
-All ``m (m - 1) / 2`` capsule pairs of a :class:`~protocol.robots.RobotDescription`
-are judged, in this order (the first rule that applies decides; see
-:class:`Verdict`):
+All ``m (m - 1) / 2`` capsule pairs of a
+:class:`~protocol.world.robots.RobotDescription` are judged, in this order (the
+first rule that applies decides; see :class:`Verdict`):
 
 1. **Same link** (``SAME_LINK``): both capsules hang on the same DH frame; no
    joint changes their relative pose (fixed by the structure).
@@ -132,7 +132,7 @@ from controller.geometry import (
     segment_segment_closest,
 )
 from controller.model import RobotModel
-from protocol.robots import RobotDescription
+from protocol.world.robots import RobotDescription
 
 __all__ = [
     "SELF_OBSTACLE_ID_BASE",

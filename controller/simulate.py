@@ -25,7 +25,7 @@ from controller.command_guard import CommandGuard, GuardVerdict
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.strategies.base import AvoidanceStrategy, TaskReference
-from protocol.obstacles import Obstacle
+from protocol.wire.obstacles import Obstacle
 
 __all__ = ["NO_OBSTACLE", "SimulationResult", "simulate"]
 

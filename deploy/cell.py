@@ -2,7 +2,7 @@
 
 ``python -m deploy.cell [--cell two_arm_cell] [--strategy NAME] [--mode I]
 [--out DIR]`` (``make cell``) runs every arm of a cell file
-(:mod:`protocol.cell`) as a full closed loop on loopback and writes
+(:mod:`protocol.world.cell`) as a full closed loop on loopback and writes
 ``runs/cell/<stamp>/`` (``runs/cell/latest`` points at it): one directory per
 arm (``<arm>/``: its controller's ``cycles.npz`` and ``controller_summary.json``,
 its emulator's ``emulator_summary.json``, each process's log), the feed's log,
@@ -58,8 +58,8 @@ from deploy.launcher import (
     emulator_command,
 )
 from deploy.rundir import link_latest, read_json, stamped_dir
-from protocol.cell import Cell
-from protocol.scenario_file import CellError, load_cell
+from protocol.world.cell import Cell
+from protocol.world.scenario_file import CellError, load_cell
 
 __all__ = ["CellOptions", "main", "run_cell"]
 
@@ -126,7 +126,7 @@ def run_cell(
     """Run every arm of the cell; returns the merged summary.
 
     Raises:
-        protocol.scenario_file.CellError: The cell cannot be loaded.
+        protocol.world.scenario_file.CellError: The cell cannot be loaded.
         RuntimeError: A process did not start.
     """
     cell = load_cell(options.cell)

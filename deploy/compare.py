@@ -55,8 +55,8 @@ import numpy as np
 from deploy.cell import CellOptions, run_cell
 from deploy.launcher import RunOptions, launch
 from deploy.rundir import link_latest, stamped_dir
-from protocol.scenario_file import ScenarioError, load_cell, load_scenario
-from protocol.stats import percentile
+from protocol.process.stats import percentile
+from protocol.world.scenario_file import ScenarioError, load_cell, load_scenario
 
 __all__ = [
     "COMPARISON_SET",

@@ -45,7 +45,7 @@ import numpy as np
 
 from deploy.launcher import RunOptions, launch
 from deploy.rundir import link_latest, read_json, stamped_dir
-from protocol.robots import get_description
+from protocol.world.robots import get_description
 
 __all__ = [
     "FaultCase",

@@ -35,7 +35,7 @@ import numpy as np
 
 from deploy.plots import plot_run
 from deploy.rundir import link_latest, read_json, stamped_dir
-from protocol.scenario_file import load_scenario
+from protocol.world.scenario_file import load_scenario
 
 __all__ = ["RunOptions", "RunProcesses", "emulator_command", "launch"]
 

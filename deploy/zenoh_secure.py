@@ -43,7 +43,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-from protocol.zenoh_settings import CONNECT_RETRY
+from protocol.process.zenoh_settings import CONNECT_RETRY
 
 __all__ = [
     "CONTROLLER_CN",
@@ -64,7 +64,7 @@ __all__ = [
 FEED_CN: Final = "obstacle-feed"
 CONTROLLER_CN: Final = "swerve-controller"
 KEY_SCOPE: Final = "swerve/**"
-"""Every swerve key (protocol.keys puts them all under ``swerve/<cell>/``)."""
+"""Every swerve key (protocol.wire.keys puts them all under ``swerve/<cell>/``)."""
 DEFAULT_PORT: Final = 7447
 DEFAULT_DAYS: Final = 30
 
@@ -419,7 +419,7 @@ def controller_settings(
         _acl(acl, "feed", (feed_cn,), READER_SENDS, FEED_SENDS),
     )
     # Open at once instead of waiting 500 ms for peers (as the embedded
-    # subscriber settings, protocol.zenoh_settings.subscriber_settings).
+    # subscriber settings, protocol.process.zenoh_settings.subscriber_settings).
     settings["scouting"]["delay"] = 0
     return settings
 

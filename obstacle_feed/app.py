@@ -39,11 +39,11 @@ from obstacle_feed.config import TABLE, FeedConfig
 from obstacle_feed.errors import ConfigError
 from obstacle_feed.publisher import ScenePublisher
 from obstacle_feed.zenoh_config import build_zenoh_config, endpoints_of
-from protocol.feed_description import FeedDescription, encode_description
-from protocol.obstacles import Scene, encode_scene
-from protocol.scenario import Scenario
-from protocol.scenario_file import load_scenario
-from protocol.zenoh_settings import is_loopback_endpoint
+from protocol.process.zenoh_settings import is_loopback_endpoint
+from protocol.wire.feed_description import FeedDescription, encode_description
+from protocol.wire.obstacles import Scene, encode_scene
+from protocol.world.scenario import Scenario
+from protocol.world.scenario_file import load_scenario
 
 __all__ = [
     "Clock",
@@ -184,7 +184,7 @@ def run(
         [Hz], duration [s], queries answered, CPU time of the process [s].
 
     Raises:
-        protocol.scenario_file.ScenarioError: The scenario does not load.
+        protocol.world.scenario_file.ScenarioError: The scenario does not load.
         obstacle_feed.errors.FeedError: Zenoh cannot open (a listen endpoint
             is taken) or declare.
     """

@@ -9,10 +9,10 @@ from collections.abc import Sequence
 from obstacle_feed import app
 from obstacle_feed.config import DEFAULT_LISTEN, load_config
 from obstacle_feed.errors import ConfigError, FeedError
-from protocol.config import add_config_arguments, configure_logging
-from protocol.keys import DEFAULT_CELL
-from protocol.realtime import enter_realtime
-from protocol.scenario_file import ScenarioError, list_scenarios
+from protocol.process.config import add_config_arguments, configure_logging
+from protocol.process.realtime import enter_realtime
+from protocol.wire.keys import DEFAULT_CELL
+from protocol.world.scenario_file import ScenarioError, list_scenarios
 
 __all__ = ["main"]
 
@@ -33,7 +33,7 @@ examples:
 Scenario time is t = (time.time_ns() - start_at_ns) / 1e9 s; a launcher passes
 the same --start-at-ns to every process. Scenes go to swerve/<cell>/obstacles/
 scene; the describe queryable and the liveliness token sit beside them.
-Scenario file format: protocol/scenarios/FORMAT.md.
+Scenario file format: protocol/world/scenarios/FORMAT.md.
 Exit codes: 0 stopped cleanly, 1 runtime error (endpoint taken), 2 bad usage
 (bad flag, config or scenario).
 """

@@ -3,7 +3,7 @@
 Loading order, as in :mod:`robot_emulator.config`: the dataclass defaults, the
 ``[obstacle_feed]`` table of a deployment file (``deploy/config/*.toml``), the
 ``--set key=value`` items, then the named flags; one loader and one rule for
-every value (:mod:`protocol.config`; reference: ``docs/configuration.md``).
+every value (:mod:`protocol.process.config`; reference: ``docs/configuration.md``).
 Zenoh's own settings live in a json5 file (``zenoh_config``) or, by default, in
 :mod:`obstacle_feed.zenoh_config`.
 """
@@ -18,11 +18,11 @@ from pathlib import Path
 from typing import Any, Final
 
 from obstacle_feed.errors import ConfigError
-from protocol.config import ConfigError as SharedConfigError
-from protocol.config import load_config as load_layered
-from protocol.keys import DEFAULT_CELL, scene_key
-from protocol.realtime import MAX_PRIORITY
-from protocol.scenario import FEED_RATE_MAX_HZ, FEED_RATE_MIN_HZ
+from protocol.process.config import ConfigError as SharedConfigError
+from protocol.process.config import load_config as load_layered
+from protocol.process.realtime import MAX_PRIORITY
+from protocol.wire.keys import DEFAULT_CELL, scene_key
+from protocol.world.scenario import FEED_RATE_MAX_HZ, FEED_RATE_MIN_HZ
 
 __all__ = ["DEFAULT_LISTEN", "TABLE", "FeedConfig", "load_config"]
 
@@ -52,7 +52,7 @@ class FeedConfig:
         connect: Zenoh endpoints to connect to; ``None`` is none, or the zenoh
             config file's when one is given.
         cell: Key-expression cell (``swerve/<cell>/...``), see
-            :mod:`protocol.keys`.
+            :mod:`protocol.wire.keys`.
         zenoh_config: A zenoh json5 file (``deploy/zenoh/peer.json5``) used
             instead of the embedded settings; ``listen`` and ``connect`` still
             override its endpoints.
@@ -65,7 +65,7 @@ class FeedConfig:
             peers notice a frozen feed.
         spin_us: Busy-wait before each deadline [µs]; 0 only sleeps.
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.realtime`); 0 leaves the scheduler alone. Under
+            (:mod:`protocol.process.realtime`); 0 leaves the scheduler alone. Under
             the controller's: a late scene costs less than a late command.
         status_interval_s: Period of the status log line [s]; 0 disables it.
         allow_remote: Permit listen endpoints that are not loopback (other

@@ -4,13 +4,13 @@ The only module of the feed that talks to zenoh (besides building its
 configuration in :mod:`obstacle_feed.zenoh_config`). :class:`ScenePublisher`
 opens one session and declares, all under ``swerve/<cell>/obstacles/``:
 
-* a publisher on :func:`protocol.keys.scene_key`: express (no batching, each
+* a publisher on :func:`protocol.wire.keys.scene_key`: express (no batching, each
   scene leaves at once), drop on congestion (a stale scene is worth nothing),
   real-time priority;
-* a queryable on :func:`protocol.keys.describe_key`, answered from zenoh's
+* a queryable on :func:`protocol.wire.keys.describe_key`, answered from zenoh's
   thread with the bytes the ``describe`` callable returns (it must only read
   state the feed replaces whole, never mutates);
-* a liveliness token on :func:`protocol.keys.feed_liveliness_key`, which
+* a liveliness token on :func:`protocol.wire.keys.feed_liveliness_key`, which
   peers see vanish when the feed stops, is killed, or freezes past the lease.
 
 :meth:`ScenePublisher.close` undeclares them in the reverse order (token
@@ -28,7 +28,7 @@ from typing import Any, Final
 import zenoh
 
 from obstacle_feed.errors import FeedError, ListenError
-from protocol.keys import describe_key, feed_liveliness_key, scene_key
+from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
 
 __all__ = ["ScenePublisher", "open_error"]
 
@@ -68,7 +68,7 @@ class ScenePublisher:
             (:func:`obstacle_feed.zenoh_config.build_zenoh_config`).
         cell: Key-expression cell.
         describe: Returns the describe reply (encoded
-            :class:`protocol.feed_description.FeedDescription`); called on a
+            :class:`protocol.wire.feed_description.FeedDescription`); called on a
             zenoh thread.
         listen: The listen endpoints in ``zconfig``, for error messages.
 

@@ -41,7 +41,7 @@ import zenoh
 
 from obstacle_feed.config import TABLE, FeedConfig
 from obstacle_feed.errors import ConfigError
-from protocol.zenoh_settings import PEER_SETTINGS
+from protocol.process.zenoh_settings import PEER_SETTINGS
 
 __all__ = [
     "EMBEDDED_SETTINGS",

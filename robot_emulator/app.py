@@ -32,13 +32,13 @@ from typing import Any
 
 import zenoh
 
-from protocol.config import project_version, to_table
-from protocol.keys import scene_key
-from protocol.realtime import Scheduling, current_scheduling
-from protocol.robots import get_description
-from protocol.scenario import Scenario
-from protocol.scenario_file import ScenarioError, load_scenario
-from protocol.stats import summarize
+from protocol.process.config import project_version, to_table
+from protocol.process.realtime import Scheduling, current_scheduling
+from protocol.process.stats import summarize
+from protocol.wire.keys import scene_key
+from protocol.world.robots import get_description
+from protocol.world.scenario import Scenario
+from protocol.world.scenario_file import ScenarioError, load_scenario
 from robot_emulator.config import (
     DEFAULT_ROBOT,
     TABLE,

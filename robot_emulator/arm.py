@@ -82,7 +82,7 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from protocol.robots import RobotDescription
+from protocol.world.robots import RobotDescription
 from robot_emulator.kinematics import Vector
 
 __all__ = [

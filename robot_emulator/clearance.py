@@ -63,8 +63,8 @@ from typing import Any, Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import RobotDescription
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import RobotDescription
 
 __all__ = [
     "NO_OBSTACLES",

@@ -7,12 +7,12 @@ import logging
 from collections.abc import Sequence
 from typing import Any
 
-from protocol.config import (
+from protocol.process.config import (
     ConfigError,
     add_config_arguments,
     configure_logging,
 )
-from protocol.realtime import enter_realtime
+from protocol.process.realtime import enter_realtime
 from robot_emulator import app
 from robot_emulator.config import PROGRAMS, load_config, parse_version
 from robot_emulator.errors import EmulatorError

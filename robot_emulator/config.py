@@ -3,7 +3,7 @@
 Loading order: the dataclass defaults, the ``[robot_emulator]`` table of a
 deployment file (``deploy/config/*.toml``), the ``--set key=value`` items, then
 the named flags; one loader and one rule for every value
-(:mod:`protocol.config`; reference: ``docs/configuration.md``).
+(:mod:`protocol.process.config`; reference: ``docs/configuration.md``).
 """
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Final
 
-from protocol.config import ConfigError, parse_version
-from protocol.config import load_config as load_layered
-from protocol.keys import DEFAULT_CELL, scene_key
-from protocol.realtime import MAX_PRIORITY
-from protocol.robots import DESCRIPTIONS
+from protocol.process.config import ConfigError, parse_version
+from protocol.process.config import load_config as load_layered
+from protocol.process.realtime import MAX_PRIORITY
+from protocol.wire.keys import DEFAULT_CELL, scene_key
+from protocol.world.robots import DESCRIPTIONS
 
 __all__ = [
     "DEFAULT_ROBOT",
@@ -63,7 +63,7 @@ class EmulatorConfig:
         script_port: URScript port (the real-time interface); None disables it.
         udp_port: RTDE over UDP (an extension, see README); None disables it.
         version: Controller version reported (major, minor, bugfix, build).
-        robot: Robot description name (``protocol.robots``); None takes the
+        robot: Robot description name (``protocol.world.robots``); None takes the
             scenario's ``robot``, or ``DEFAULT_ROBOT`` without a scenario.
         q0: Start joint positions [rad]; None uses the description's home.
         program: A program to run at boot, as a robot's default program would.
@@ -72,7 +72,7 @@ class EmulatorConfig:
             None: :data:`ORDINARY_SPIN_US` under the ordinary scheduler, 0
             under ``SCHED_FIFO`` (see :func:`resolved_spin_us`).
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.realtime`); 0 leaves the scheduler alone. Above
+            (:mod:`protocol.process.realtime`); 0 leaves the scheduler alone. Above
             the controller's: the emulator is the robot, whose cycle nothing
             on the PC may delay.
         watchdog_cycles: Swerve program: cycles without a command before it
@@ -95,7 +95,7 @@ class EmulatorConfig:
             comes from the feed's scenes.
         cell: The cell whose feed to follow (zenoh keys ``swerve/<cell>/``).
         cell_file: A cell of several arms: a cell name or file
-            (:mod:`protocol.cell`); with ``arm``, this emulator publishes its
+            (:mod:`protocol.world.cell`); with ``arm``, this emulator publishes its
             true capsules and takes the other arms' as obstacles of the
             ground truth (:mod:`robot_emulator.peer_arms`). None = one arm.
         arm: This emulator's arm in ``cell_file``.

@@ -8,5 +8,5 @@ __all__ = ["EmulatorError"]
 class EmulatorError(Exception):
     """The emulator cannot start or go on (a port taken, a bad address).
 
-    Configuration errors are :class:`protocol.config.ConfigError`.
+    Configuration errors are :class:`protocol.process.config.ConfigError`.
     """

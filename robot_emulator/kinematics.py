@@ -3,11 +3,11 @@ r"""The emulator's own forward kinematics, from the description's DH table.
 The emulator plays the robot controller, which computes ``actual_TCP_pose``,
 ``actual_TCP_speed`` and ``elbow_position`` from the joint encoders. It does so
 here with numpy from the standard-DH table of a
-:class:`~protocol.robots.RobotDescription`, independently of the controller's
+:class:`~protocol.world.robots.RobotDescription`, independently of the controller's
 pinocchio model, so a kinematics bug on one side cannot hide behind shared
 code (a cross-check test holds the two together to 1e-9).
 
-Conventions (see :mod:`protocol.robots.description`):
+Conventions (see :mod:`protocol.world.robots.description`):
 
 * Standard DH, ``T_i_ip1 = Rz(q[i]) Tz(d[i]) Tx(a[i]) Rx(alpha[i])``, so
   ``T_base_link[i + 1] = T_base_link[i] @ T_i_ip1`` with ``T_base_link[0] = I``.
@@ -52,7 +52,7 @@ from typing import Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from protocol.robots import RobotDescription
+from protocol.world.robots import RobotDescription
 
 __all__ = [
     "Kinematics",

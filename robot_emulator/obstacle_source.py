@@ -20,7 +20,7 @@ clearance on the same snapshot as ``actual_q``. A source never blocks.
 * :class:`FeedSource` subscribes to the feed's scene key with a
   ``RingChannel(1)`` handler and calls ``try_recv()`` once per tick
   (never blocks, needs no thread, keeps only the newest scene).
-  Each message is decoded by :func:`protocol.obstacles.decode_scene`; a
+  Each message is decoded by :func:`protocol.wire.obstacles.decode_scene`; a
   rejected one is counted and logged at most once a second and the previous
   scene stays in force. The age of the scene in force (``time.time_ns()``
   against the publisher's ``stamp_ns``) is tracked, because with the feed as
@@ -41,8 +41,8 @@ from typing import Any, Final, Protocol
 
 import zenoh
 
-from protocol.obstacles import Obstacle, Scene, decode_scene
-from protocol.zenoh_settings import subscriber_settings
+from protocol.process.zenoh_settings import subscriber_settings
+from protocol.wire.obstacles import Obstacle, Scene, decode_scene
 
 __all__ = [
     "FeedSource",
@@ -122,7 +122,7 @@ class ScenarioSource:
 
     Args:
         scenario: Anything with ``obstacles_at(t)`` (a
-            :class:`protocol.scenario.Scenario`).
+            :class:`protocol.world.scenario.Scenario`).
         start_tick: The tick at which scenario time is 0.
         dt: The control period [s].
     """
@@ -210,7 +210,7 @@ class FeedSource:
 
     Args:
         session: An open zenoh session (the caller closes it).
-        key: The scene key, :func:`protocol.keys.scene_key` of the cell.
+        key: The scene key, :func:`protocol.wire.keys.scene_key` of the cell.
         start_tick: The tick at which scenario time is 0 (for the times of the
             statistics only; the scenes are used as they arrive).
         dt: The control period [s].

@@ -2,7 +2,7 @@
 
 Theory of operation
 -------------------
-In a cell (:mod:`protocol.cell`) every emulator plays one arm. The
+In a cell (:mod:`protocol.world.cell`) every emulator plays one arm. The
 :class:`PeerArmsSource` wraps the emulator's usual obstacle source (the
 scenario, the feed, or none) and adds, every tick, the **true** link capsules
 of the other arms, so that :class:`robot_emulator.clearance.ClearanceMonitor`
@@ -12,13 +12,13 @@ contact. Each emulator therefore needs the others' truth, and gives its own:
 * **Out.** At each :meth:`PeerArmsSource.poll` (once per tick, before the
   physics step) the arm's capsules at its current ``actual_q`` (the state the
   last tick produced, from the emulator's own numpy kinematics) are turned
-  into the world frame and published on :func:`protocol.keys.arm_truth_key`
-  as a :class:`protocol.obstacles.Scene`, one capsule obstacle per link
-  capsule with id :func:`protocol.cell.arm_obstacle_id` and as velocity the
+  into the world frame and published on :func:`protocol.wire.keys.arm_truth_key`
+  as a :class:`protocol.wire.obstacles.Scene`, one capsule obstacle per link
+  capsule with id :func:`protocol.world.cell.arm_obstacle_id` and as velocity the
   backward difference of its centre over the ticks since the last
   publication (the emulator has no point Jacobian; one tick, 2 ms, of lag).
   Every ``truth_every``-th tick (``arm_truth_every``, 2: 250 Hz).
-* **In.** The other arms are a :class:`protocol.peer_table.PeerTable`, shared
+* **In.** The other arms are a :class:`protocol.world.peer_table.PeerTable`, shared
   with the controller's arm link; this module adds its zenoh I/O. One
   ``RingChannel(1)`` subscriber per peer arm, ``try_recv`` once
   per tick (never blocks); a message is decoded, validated and checked to
@@ -53,12 +53,12 @@ from typing import Any, Final
 import numpy as np
 import zenoh
 
-from protocol.cell import ARM_OBSTACLE_ID_BASE, Cell
-from protocol.keys import arm_truth_key
-from protocol.obstacles import Obstacle, ObstacleSchemaError, Vec3, encode_scene
-from protocol.peer_table import Arrival, Peer, PeerTable, capsule_scene
-from protocol.scenario_file import CellError, load_cell
-from protocol.zenoh_settings import PEER_SETTINGS
+from protocol.process.zenoh_settings import PEER_SETTINGS
+from protocol.wire.keys import arm_truth_key
+from protocol.wire.obstacles import Obstacle, ObstacleSchemaError, Vec3, encode_scene
+from protocol.world.cell import ARM_OBSTACLE_ID_BASE, Cell
+from protocol.world.peer_table import Arrival, Peer, PeerTable, capsule_scene
+from protocol.world.scenario_file import CellError, load_cell
 from robot_emulator.config import EmulatorConfig
 from robot_emulator.errors import EmulatorError
 from robot_emulator.obstacle_source import ObstacleSource

@@ -37,10 +37,6 @@ from typing import Final, Protocol
 
 import numpy as np
 
-from protocol import command_channel as cc
-from protocol.command_channel import CLEARANCE_REGISTER
-from protocol.obstacles import Obstacle
-from protocol.robots import RobotDescription
 from protocol.rtde import (
     IN_USE,
     INPUTS,
@@ -51,6 +47,10 @@ from protocol.rtde import (
     input_type,
     output_type,
 )
+from protocol.rtde import command_channel as cc
+from protocol.rtde.command_channel import CLEARANCE_REGISTER
+from protocol.wire.obstacles import Obstacle
+from protocol.world.robots import RobotDescription
 from robot_emulator.arm import Arm
 from robot_emulator.clearance import (
     NO_OBSTACLES,
@@ -200,7 +200,7 @@ class Robot:
     Args:
         description: The arm's kinematic and limit data; any joint count the
             command channel carries (joints past the sixth are reported in
-            its extension registers, see :mod:`protocol.command_channel`).
+            its extension registers, see :mod:`protocol.rtde.command_channel`).
         identity: Version, serial number and model reported.
         q0: Start joint positions [rad], shape (dof,).
 
@@ -496,7 +496,7 @@ class Robot:
         arm = self.arm
         v["timestamp"] = TIMESTAMP_AT_START_S + self.tick_count * self.dt
         # VECTOR6D fields carry joints 0-5; joints 6 and up of a non-UR arm
-        # go to the channel's extension registers (protocol.command_channel).
+        # go to the channel's extension registers (protocol.rtde.command_channel).
         q, q_extra = cc.split_joint_vector(arm.q.tolist())
         qd, qd_extra = cc.split_joint_vector(arm.qd.tolist())
         v["actual_q"] = q

@@ -37,7 +37,7 @@ from typing import Final
 
 import numpy as np
 
-from protocol.robots import RobotDescription
+from protocol.world.robots import RobotDescription
 from robot_emulator.clearance import Array, segment_segment_distances
 from robot_emulator.kinematics import Segment, capsule_segments_in_base
 

@@ -6,7 +6,7 @@ one by that name (``controller.strategy``, or ``name`` of the table
 ``[controller.strategy]``) and its parameters are the table
 ``[controller.strategy.<name>]``, loaded into the strategy's frozen ``Params``
 dataclass by the one loader (:func:`load_strategy_params`, the rules of
-:mod:`protocol.config`; reference: ``docs/configuration.md``). The registry is
+:mod:`protocol.process.config`; reference: ``docs/configuration.md``). The registry is
 an explicit literal: no entry points, no import-time discovery.
 """
 
@@ -30,7 +30,7 @@ from controller.strategies.orthogonal_qp import OrthogonalQp
 from controller.strategies.params import Mode
 from controller.strategies.potential_field import PotentialField
 from controller.strategies.task_switching import TaskSwitching
-from protocol.config import ConfigError, Layer, build, convert
+from protocol.process.config import ConfigError, Layer, build, convert
 
 __all__ = [
     "REGISTRY",
@@ -62,7 +62,7 @@ def strategy_class(name: str, source: str | None = None) -> type[AvoidanceStrate
     """The registered strategy called ``name``.
 
     Raises:
-        protocol.config.ConfigError: On an unknown name (key
+        protocol.process.config.ConfigError: On an unknown name (key
             ``controller.strategy``, with ``source``).
     """
     try:
@@ -89,7 +89,7 @@ def load_strategy_params(
         An instance of the strategy's ``Params``.
 
     Raises:
-        protocol.config.ConfigError: On an unknown name, key or bad value,
+        protocol.process.config.ConfigError: On an unknown name, key or bad value,
             naming ``controller.strategy.<name>.<key>`` and the layer's source.
     """
     cls = strategy_class(name)
@@ -127,7 +127,7 @@ def build_strategy(
         The strategy.
 
     Raises:
-        protocol.config.ConfigError: On an unknown name, or a bad parameter
+        protocol.process.config.ConfigError: On an unknown name, or a bad parameter
             (naming the dotted key).
     """
     try:

@@ -106,7 +106,7 @@ from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.params import MODE_FIELD, Mode, require_finite
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 __all__ = [
     "ClikRepulsive",
@@ -186,7 +186,7 @@ class ClikRepulsiveParams:
         """Validate the values (the loader has checked their types).
 
         Raises:
-            protocol.config.ConfigError: Naming the key at fault.
+            protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
         positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup")

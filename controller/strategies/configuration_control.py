@@ -184,7 +184,7 @@ from controller.self_collision import SelfCollision, SelfDistanceScene
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik_repulsive import Mode, saturate, task_error
 from controller.strategies.params import MODE_FIELD, require_finite
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 __all__ = [
     "SIGMA_BOUNDS",
@@ -316,7 +316,7 @@ class ConfigurationControlParams:
         """Validate the values (the loader has checked their types).
 
         Raises:
-            protocol.config.ConfigError: Naming the key at fault.
+            protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
         if self.sigma_bound not in SIGMA_BOUNDS:

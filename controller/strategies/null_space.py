@@ -203,7 +203,7 @@ from controller.strategies.clik_repulsive import (
     task_error,
 )
 from controller.strategies.params import MODE_FIELD, require_finite
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 __all__ = [
     "NullSpace",
@@ -270,7 +270,7 @@ class NullSpaceParams:
         """Validate the values (the loader has checked their types).
 
         Raises:
-            protocol.config.ConfigError: Naming the key at fault.
+            protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
         for name in ("epsilon", "theta_dot_max", "d_a", "epsilon_a"):

@@ -164,7 +164,7 @@ from controller.strategies.clik_repulsive import (
     task_error,
 )
 from controller.strategies.params import MODE_FIELD, require_finite
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 __all__ = [
     "OrthogonalQp",
@@ -259,7 +259,7 @@ class OrthogonalQpParams:
         """Validate the values (the loader has checked their types).
 
         Raises:
-            protocol.config.ConfigError: Naming the key at fault.
+            protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
         if self.samples < 1:

@@ -2,7 +2,7 @@
 
 Each strategy keeps its parameters in a frozen ``<Name>Params`` dataclass,
 loaded from ``[controller.strategy.<name>]`` by the one loader
-(:func:`protocol.config.build`), so a value is read by the same rule for every
+(:func:`protocol.process.config.build`), so a value is read by the same rule for every
 strategy and every process (``docs/configuration.md``). Each ``Params`` has a
 ``mode`` field; it is not a key of the strategy's table but the deployment's
 ``controller.mode``, which the controller's configuration fills in.
@@ -15,7 +15,7 @@ import math
 from dataclasses import fields
 from typing import Final
 
-from protocol.config import NOT_A_KEY, ConfigError
+from protocol.process.config import NOT_A_KEY, ConfigError
 
 __all__ = ["MODE_FIELD", "Mode", "require_finite"]
 

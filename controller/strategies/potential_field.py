@@ -89,7 +89,7 @@ from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik_repulsive import Mode, dls_solve, saturate, task_error
 from controller.strategies.params import MODE_FIELD, require_finite
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 __all__ = [
     "PotentialField",
@@ -145,7 +145,7 @@ class PotentialFieldParams:
         """Validate the values (the loader has checked their types).
 
         Raises:
-            protocol.config.ConfigError: Naming the key at fault.
+            protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
         for name in ("epsilon", "theta_dot_max", "rho_0", "rho_min"):

@@ -130,7 +130,7 @@ from controller.strategies.clik_repulsive import (
     task_error,
 )
 from controller.strategies.params import MODE_FIELD, require_finite
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 __all__ = [
     "TaskSwitching",
@@ -200,7 +200,7 @@ class TaskSwitchingParams:
         """Validate the values (the loader has checked their types).
 
         Raises:
-            protocol.config.ConfigError: Naming the key at fault.
+            protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
         if self.n < 1:

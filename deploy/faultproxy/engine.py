@@ -63,7 +63,7 @@ from deploy.faultproxy.model import (
     StallSchedule,
     Transport,
 )
-from protocol.stats import percentiles
+from protocol.process.stats import percentiles
 
 __all__ = ["DIRECTIONS", "DirectionStats", "FaultProxy", "ProxyError"]
 

@@ -13,7 +13,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
-from protocol.stats import percentiles
+from protocol.process.stats import percentiles
 
 __all__ = [
     "CONTENTION_MS",

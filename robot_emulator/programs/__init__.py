@@ -1,6 +1,6 @@
 r"""URScript programs the emulator recognises, and helpers to read scripts.
 
-The controller uploads ``swerve_control`` (:mod:`protocol.urscript`, re-exported
+The controller uploads ``swerve_control`` (:mod:`protocol.rtde.urscript`, re-exported
 here as :func:`load_swerve_program`) to a real arm's port 30003. The emulator
 cannot run URScript; it reads what arrives on 30003 with the helpers here and
 emulates the program it recognises:
@@ -30,7 +30,7 @@ import re
 from collections.abc import Iterator
 from typing import Final
 
-from protocol.urscript import SWERVE_PROGRAM_FILE, load_swerve_program
+from protocol.rtde.urscript import SWERVE_PROGRAM_FILE, load_swerve_program
 
 __all__ = [
     "SWERVE_PROGRAM_FILE",

@@ -1,13 +1,13 @@
 """Native emulation of swerve's own URScript program, ``swerve_control.script``.
 
-The register protocol is defined once in :mod:`protocol.command_channel` (read
+The register protocol is defined once in :mod:`protocol.rtde.command_channel` (read
 its theory of operation); this class is what the emulator runs when a program
 named ``swerve_control`` arrives on the script port, so that the controller
 drives the emulator exactly as it drives a real arm running the script.
 
 For an arm with other than six joints (a non-UR description such as the
 iiwa7) the program reads the velocity target from the registers
-:func:`protocol.command_channel.qd_registers` names for its joint count; the
+:func:`protocol.rtde.command_channel.qd_registers` names for its joint count; the
 URScript text is the six-joint realisation and has no such variant.
 
 Beyond the script, which can only count cycles, the emulator timestamps every
@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, Final
 
 import numpy as np
 
-from protocol import command_channel as cc
+from protocol.rtde import command_channel as cc
 
 if TYPE_CHECKING:
     from robot_emulator.robot import Robot
@@ -142,7 +142,7 @@ class SwerveProgram:
         """The command in force is STOP and every joint is at rest.
 
         Mirrors ``swerve_control.script`` (``norm`` there, max here: at rest
-        both are below :data:`~protocol.command_channel.WATCHDOG_REST_SPEED`).
+        both are below :data:`~protocol.rtde.command_channel.WATCHDOG_REST_SPEED`).
         """
         if self._int(robot, cc.CMD_MODE_REGISTER) != cc.CommandMode.STOP:
             return False

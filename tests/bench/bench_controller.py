@@ -26,8 +26,8 @@ from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.strategies import REGISTRY, build_strategy
 from deploy.launcher import RunOptions, launch
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import UR5E
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
 from tests.support.references import task_reference
 
 COUNTS = (1, 8, 10, 50, 100)

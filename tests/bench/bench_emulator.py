@@ -22,8 +22,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from protocol import command_channel as cc
-from protocol.stats import summarize
+from protocol.process.stats import summarize
+from protocol.rtde import command_channel as cc
 from robot_emulator.programs import load_swerve_program
 from tests.support.processes import EmulatorProcess
 from tests.support.rtde_client import RtdeTestClient

@@ -23,7 +23,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from deploy.rundir import read_json
-from protocol.stats import percentiles
+from protocol.process.stats import percentiles
 from tests.support.faultproxy import EchoServer, ping, start_proxy
 
 

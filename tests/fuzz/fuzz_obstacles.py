@@ -1,8 +1,8 @@
 """Coverage-guided fuzzing of the obstacle decoders (scene and feed description).
 
-Any input: :func:`~protocol.obstacles.decode_scene` and
-:func:`~protocol.feed_description.decode_description` either raise
-:class:`~protocol.obstacles.ObstacleSchemaError` or return a value whose
+Any input: :func:`~protocol.wire.obstacles.decode_scene` and
+:func:`~protocol.wire.feed_description.decode_description` either raise
+:class:`~protocol.wire.obstacles.ObstacleSchemaError` or return a value whose
 invariants hold (tests/support/hostile.py ``check_scene``). Seeds are valid
 scenes of every shape, a few hostile ones, and a feed description.
 """
@@ -21,12 +21,12 @@ from tests.fuzz.harness import instrumented, main
 with instrumented(["protocol", "msgpack"]):
     import msgpack
 
-    from protocol.feed_description import (
+    from protocol.wire.feed_description import (
         FeedDescription,
         decode_description,
         encode_description,
     )
-    from protocol.obstacles import (
+    from protocol.wire.obstacles import (
         SIZE_FIELDS,
         Obstacle,
         ObstacleSchemaError,

@@ -24,11 +24,11 @@ import pytest
 import zenoh
 
 from controller.arm_link import ArmLink, zenoh_arm_config
-from protocol.cell import Cell
-from protocol.keys import arm_capsules_key
-from protocol.obstacles import Scene, encode_scene
-from protocol.robots import get_description
-from protocol.scenario_file import load_cell, parse_cell
+from protocol.wire.keys import arm_capsules_key
+from protocol.wire.obstacles import Scene, encode_scene
+from protocol.world.cell import Cell
+from protocol.world.robots import get_description
+from protocol.world.scenario_file import load_cell, parse_cell
 from robot_emulator.kinematics import capsule_segments_in_base
 from robot_emulator.peer_arms import PeerArmsSource, zenoh_peer_config
 from robot_emulator.robot import Robot, RobotIdentity
@@ -36,7 +36,7 @@ from robot_emulator.robot import Robot, RobotIdentity
 pytestmark = pytest.mark.timeout(60)
 
 UR5E = get_description("ur5e")
-CELLS = Path(__file__).resolve().parents[2] / "protocol/scenarios/cells"
+CELLS = Path(__file__).resolve().parents[2] / "protocol/world/scenarios/cells"
 
 
 def _free_endpoint() -> str:

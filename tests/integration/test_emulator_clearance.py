@@ -24,11 +24,11 @@ import numpy as np
 import pytest
 import zenoh
 
-from protocol.command_channel import CLEARANCE_REGISTER
-from protocol.keys import scene_key
-from protocol.obstacles import Obstacle, Scene, Shape, encode_scene
-from protocol.robots import UR5E
-from protocol.scenario_file import load_scenario
+from protocol.rtde.command_channel import CLEARANCE_REGISTER
+from protocol.wire.keys import scene_key
+from protocol.wire.obstacles import Obstacle, Scene, Shape, encode_scene
+from protocol.world.robots import UR5E
+from protocol.world.scenario_file import load_scenario
 from robot_emulator.kinematics import capsule_segments_in_base
 from tests.support.processes import REPO, EmulatorProcess
 from tests.support.rtde_client import RtdeTestClient

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from protocol.robots import UR5E
+from protocol.world.robots import UR5E
 from robot_emulator.config import EmulatorConfig
 from robot_emulator.dashboard import WELCOME, DashboardSession
 from robot_emulator.robot import Robot, RobotIdentity

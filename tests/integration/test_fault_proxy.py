@@ -25,8 +25,8 @@ import numpy as np
 import pytest
 
 from deploy.launcher import RunOptions, launch
-from protocol import command_channel as cc
-from protocol.robots import get_description
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import get_description
 from tests.support.faultproxy import EchoServer, start_proxy
 
 pytestmark = pytest.mark.timeout(90)

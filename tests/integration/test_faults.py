@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from deploy.launcher import RunOptions, RunProcesses, launch
-from protocol import command_channel as cc
-from protocol.robots import get_description
 from protocol.rtde import ControlPackageSetupInputsReply
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import get_description
 from tests.support.rtde_client import RtdeTestClient
 
 pytestmark = pytest.mark.timeout(120)

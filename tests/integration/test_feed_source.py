@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 import zenoh
 
-from protocol.keys import scene_key
-from protocol.obstacles import Obstacle, Scene, Shape, encode_scene
+from protocol.wire.keys import scene_key
+from protocol.wire.obstacles import Obstacle, Scene, Shape, encode_scene
 from robot_emulator.obstacle_source import FeedSource, zenoh_feed_config
 
 pytestmark = pytest.mark.timeout(30)

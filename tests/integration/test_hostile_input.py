@@ -36,9 +36,9 @@ from typing import Any
 
 import pytest
 
-from protocol import command_channel as cc
-from protocol.robots import UR5E
 from protocol.rtde import MessageLevel, Role, TextMessage
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import UR5E
 from tests.integration.test_swerve_program import Driver
 from tests.support.hostile import (
     RandomChooser,

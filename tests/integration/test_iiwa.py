@@ -10,8 +10,8 @@ import pytest
 
 from controller.rtde_link import RtdeLink
 from deploy.launcher import RunOptions, launch
-from protocol import command_channel as cc
-from protocol.robots import IIWA7
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import IIWA7
 from tests.support.processes import EmulatorProcess
 from tests.unit.controller.test_iiwa_controller import (
     UR5E_INPUT_SETUP,

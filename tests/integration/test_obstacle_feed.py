@@ -25,10 +25,10 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from protocol.feed_description import decode_description
-from protocol.keys import describe_key, feed_liveliness_key, scene_key
-from protocol.obstacles import Scene, decode_scene
-from protocol.scenario_file import load_scenario
+from protocol.wire.feed_description import decode_description
+from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
+from protocol.wire.obstacles import Scene, decode_scene
+from protocol.world.scenario_file import load_scenario
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -17,9 +17,9 @@ import pytest
 import zenoh
 
 from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
-from protocol.keys import scene_key
-from protocol.obstacles import Obstacle, Scene, Shape, encode_scene
-from protocol.zenoh_settings import PEER_SETTINGS
+from protocol.process.zenoh_settings import PEER_SETTINGS
+from protocol.wire.keys import scene_key
+from protocol.wire.obstacles import Obstacle, Scene, Shape, encode_scene
 
 pytestmark = pytest.mark.timeout(60)
 

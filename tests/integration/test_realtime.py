@@ -1,4 +1,4 @@
-"""The processes' real-time request (protocol.realtime) as the kernel answers it.
+"""The processes' real-time request (protocol.process.realtime), as granted.
 
 These tests opt out of the real-time harness, so what the processes report is
 their own doing, not inherited from the test.
@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from deploy.launcher import RunOptions, launch
-from protocol.realtime import current_scheduling
+from protocol.process.realtime import current_scheduling
 
 pytestmark = [pytest.mark.timeout(90), pytest.mark.ordinary_scheduling]
 

@@ -10,8 +10,8 @@ from typing import Any
 
 import pytest
 
-from protocol import command_channel as cc
-from protocol.robots import UR5E
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import UR5E
 from robot_emulator.kinematics import Kinematics, transform_from_pose
 from robot_emulator.programs import load_swerve_program
 from tests.support.processes import EmulatorProcess

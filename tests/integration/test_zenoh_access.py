@@ -8,7 +8,7 @@ a certificate from the same CA (CN ``intruder``), from another CA, none at
 all, or plain tcp. Every refusal is paired with a control run in which the
 same intruder, the ACL turned off, *is* heard, so the assertions can fail.
 
-Intruders publish valid scenes (:func:`protocol.obstacles.encode_scene`) with
+Intruders publish valid scenes (:func:`protocol.wire.obstacles.encode_scene`) with
 source :data:`INTRUDER`: the controller's decoder would accept them.
 
 Intruders that attack through the feed run in client mode: the feed (a peer)
@@ -46,9 +46,9 @@ from deploy.zenoh_secure import (
     feed_settings,
     write_json5,
 )
-from protocol.feed_description import decode_description
-from protocol.keys import describe_key, feed_liveliness_key, scene_key
-from protocol.obstacles import (
+from protocol.wire.feed_description import decode_description
+from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
+from protocol.wire.obstacles import (
     Obstacle,
     ObstacleSchemaError,
     Scene,

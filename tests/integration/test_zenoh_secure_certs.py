@@ -23,7 +23,7 @@ from deploy.zenoh_secure import (
     SecureConfigError,
     generate,
 )
-from protocol.zenoh_settings import PEER_SETTINGS
+from protocol.process.zenoh_settings import PEER_SETTINGS
 
 pytestmark = [
     pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl"),

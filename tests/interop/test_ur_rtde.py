@@ -189,7 +189,7 @@ def test_receive_tcp_pose_is_the_forward_kinematics_of_actual_q(
     assert len(pose) == 6
     assert any(abs(x) > 1e-3 for x in pose[:3])
     expected = dh_forward_kinematics(r.getActualQ())
-    # Module docstring of protocol/robots/ur5e.py: about (-0.492, -0.133, 0.488).
+    # Module docstring of protocol/world/robots/ur5e.py: about (-0.492, -0.133, 0.488).
     assert np.allclose(pose[:3], expected[:3, 3], atol=1e-6), (pose, expected)
     assert np.allclose(rotation_from_rotvec(pose[3:]), expected[:3, :3], atol=1e-6)
     assert close(r.getTargetTCPPose(), pose, 1e-9)

@@ -29,15 +29,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol, TypeVar
 
-from protocol.obstacles import (
-    MAX_COORDINATE_M,
-    MAX_OBSTACLES,
-    SIZE_FIELDS,
-    Scene,
-    Shape,
-    decode_scene,
-    encode_scene,
-)
 from protocol.rtde import (
     IN_USE,
     NOT_FOUND,
@@ -73,6 +64,15 @@ from protocol.rtde.messages import (
     Reply,
     RequestProtocolVersionReply,
     encode_message,
+)
+from protocol.wire.obstacles import (
+    MAX_COORDINATE_M,
+    MAX_OBSTACLES,
+    SIZE_FIELDS,
+    Scene,
+    Shape,
+    decode_scene,
+    encode_scene,
 )
 from tests.unit.protocol.rtde_pair import ConnectionPair
 

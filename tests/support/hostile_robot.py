@@ -20,9 +20,9 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
-from protocol import command_channel as cc
-from protocol.robots import UR5E
 from protocol.rtde import Value
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import UR5E
 from robot_emulator.programs.swerve import SwerveProgram
 from robot_emulator.robot import Robot, RobotIdentity
 
@@ -51,7 +51,7 @@ class Command:
         return cls(seq, state, mode, tuple(rest[:6]), rest[6])
 
     def values(self) -> tuple[Value, ...]:
-        """In :data:`protocol.command_channel.COMMAND_INPUTS` order."""
+        """In :data:`protocol.rtde.command_channel.COMMAND_INPUTS` order."""
         # As the RTDE codec delivers them: DOUBLE registers are always floats.
         floats = (*(float(x) for x in self.qd), float(self.accel))
         return (self.cmd_seq, self.state_seq, self.mode, *floats)
@@ -62,7 +62,7 @@ def command_is_valid(command: Command) -> bool:
 
     A command is applied only if its mode is STOP or SPEEDJ, every value is
     finite, every joint speed is within its limit and the acceleration is in
-    (0, limit] (protocol/command_channel.py, theory of operation, step 5).
+    (0, limit] (protocol/rtde/command_channel.py, theory of operation, step 5).
     """
     values = (*command.qd, command.accel)
     return (

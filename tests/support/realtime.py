@@ -19,7 +19,7 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from protocol.realtime import request_realtime
+from protocol.process.realtime import request_realtime
 
 __all__ = ["TEST_PRIORITY", "realtime_test_thread"]
 

@@ -17,7 +17,7 @@ from controller.config import load_config as load_controller
 from controller.strategies import REGISTRY
 from obstacle_feed.config import FeedConfig
 from obstacle_feed.config import load_config as load_feed
-from protocol.config import NOT_A_KEY, describe
+from protocol.process.config import NOT_A_KEY, describe
 from robot_emulator.config import EmulatorConfig
 from robot_emulator.config import load_config as load_emulator
 

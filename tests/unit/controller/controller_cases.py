@@ -19,9 +19,9 @@ import numpy.typing as npt
 
 from controller.model import RobotModel
 from controller.strategies.base import TaskReference
-from protocol.config import Layer, build
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import UR5E, RobotDescription
+from protocol.process.config import Layer, build
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E, RobotDescription
 from robot_emulator.kinematics import capsule_segments_in_base
 from tests.support.references import task_reference
 

@@ -9,11 +9,11 @@ from controller.arm_link import ArmLink, arm_scene
 from controller.config import ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.model import RobotModel
-from protocol.cell import ARM_OBSTACLE_ID_BASE
-from protocol.config import ConfigError
-from protocol.peer_table import obstacles_in_base
-from protocol.robots import get_description
-from protocol.scenario_file import load_cell
+from protocol.process.config import ConfigError
+from protocol.world.cell import ARM_OBSTACLE_ID_BASE
+from protocol.world.peer_table import obstacles_in_base
+from protocol.world.robots import get_description
+from protocol.world.scenario_file import load_cell
 from robot_emulator.config import load_config as load_emulator_config
 from robot_emulator.kinematics import capsule_segments_in_base
 

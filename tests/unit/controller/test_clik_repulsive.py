@@ -29,8 +29,8 @@ from controller.strategies.clik_repulsive import (
     saturate,
     task_error,
 )
-from protocol.config import ConfigError
-from protocol.robots import UR5E
+from protocol.process.config import ConfigError
+from protocol.world.robots import UR5E
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,

@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.command_guard import CommandGuard, GuardVerdict
-from protocol.robots import get_description
+from protocol.world.robots import get_description
 
 UR5E = get_description("ur5e")
 DT = 0.002

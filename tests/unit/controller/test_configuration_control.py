@@ -31,11 +31,11 @@ from controller.strategies.configuration_control import (
     task_weight,
     weighted_dls,
 )
-from protocol.config import ConfigError
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import UR5E
-from protocol.robots.description import Capsule, RobotDescription
-from protocol.scenario_file import load_scenario
+from protocol.process.config import ConfigError
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
+from protocol.world.robots.description import Capsule, RobotDescription
+from protocol.world.scenario_file import load_scenario
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,

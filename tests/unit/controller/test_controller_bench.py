@@ -28,8 +28,8 @@ from controller.strategies.clik_repulsive import (
     ClikRepulsiveParams,
     Mode,
 )
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import UR5E
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import DT, HOME, home_pose, sphere
 

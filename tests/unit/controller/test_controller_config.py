@@ -13,7 +13,7 @@ from controller.strategies import REGISTRY
 from controller.strategies.clik_repulsive import ClikRepulsiveParams
 from controller.strategies.null_space import NullSpaceParams
 from controller.strategies.params import Mode
-from protocol.config import ConfigError
+from protocol.process.config import ConfigError
 
 TABLE_FORM = """\
 [controller]

@@ -21,8 +21,8 @@ from controller.geometry import (
     segment_segment_closest,
 )
 from controller.model import RobotModel
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import UR5E
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
 from robot_emulator.kinematics import capsule_segments_in_base, link_transforms
 from tests.unit.controller.controller_cases import (
     HOME,

@@ -11,10 +11,10 @@ from hypothesis.extra.numpy import arrays
 import robot_emulator.kinematics as emulator
 from controller.model import RobotModel
 from controller.rtde_link import STATE_FIELDS, RobotState, RtdeLink, state_fields
-from protocol import command_channel as cc
-from protocol.robots import IIWA7
 from protocol.rtde import ControlPackageSetupInputs, ControlPackageSetupOutputs
+from protocol.rtde import command_channel as cc
 from protocol.rtde.messages import encode_message
+from protocol.world.robots import IIWA7
 
 MODEL = RobotModel.from_description(IIWA7)
 joints = arrays(np.float64, (7,), elements=st.floats(-2.0, 2.0))

@@ -14,7 +14,7 @@ from controller.simulate import NO_OBSTACLE, simulate
 from controller.strategies import build_strategy
 from controller.strategies.base import KinematicState
 from controller.strategies.clik_repulsive import ClikRepulsive
-from protocol.robots import UR5E
+from protocol.world.robots import UR5E
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,

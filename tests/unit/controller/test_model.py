@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from controller.model import BASE_FRAME, TOOL_FRAME, RobotModel
-from protocol.robots import UR5E
+from protocol.world.robots import UR5E
 from robot_emulator import kinematics as emulator
 from tests.unit.controller.controller_cases import HOME, Array
 

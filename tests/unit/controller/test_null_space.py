@@ -23,9 +23,9 @@ from controller.strategies.null_space import (
     mode_levels,
     priority_solve,
 )
-from protocol.config import ConfigError
-from protocol.robots import UR5E
-from protocol.scenario_file import load_scenario
+from protocol.process.config import ConfigError
+from protocol.world.robots import UR5E
+from protocol.world.scenario_file import load_scenario
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,

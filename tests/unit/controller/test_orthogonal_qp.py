@@ -43,9 +43,9 @@ from controller.strategies.orthogonal_qp import (
     solve_g1,
     solve_g2,
 )
-from protocol.config import ConfigError
-from protocol.obstacles import Obstacle
-from protocol.robots import UR5E, Capsule, RobotDescription
+from protocol.process.config import ConfigError
+from protocol.wire.obstacles import Obstacle
+from protocol.world.robots import UR5E, Capsule, RobotDescription
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,

@@ -18,9 +18,9 @@ from controller.strategies.potential_field import (
     repulsive_magnitude,
     repulsive_potential,
 )
-from protocol.config import ConfigError
-from protocol.obstacles import Obstacle
-from protocol.robots import UR5E
+from protocol.process.config import ConfigError
+from protocol.wire.obstacles import Obstacle
+from protocol.world.robots import UR5E
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,

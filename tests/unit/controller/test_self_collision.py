@@ -24,7 +24,7 @@ from controller.self_collision import (
     self_obstacle_id,
     self_partner,
 )
-from protocol.robots import UR5E
+from protocol.world.robots import UR5E
 from robot_emulator.kinematics import capsule_segments_in_base, link_transforms
 from tests.unit.controller.controller_cases import Array, sphere
 

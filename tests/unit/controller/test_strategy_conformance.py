@@ -25,8 +25,8 @@ from controller.simulate import simulate
 from controller.strategies import REGISTRY, build_strategy
 from controller.strategies.base import AvoidanceStrategy, KinematicState
 from controller.strategies.params import Mode
-from protocol.config import ConfigError
-from protocol.robots import IIWA7, UR5E, RobotDescription
+from protocol.process.config import ConfigError
+from protocol.world.robots import IIWA7, UR5E, RobotDescription
 from robot_emulator.kinematics import link_transforms
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (

@@ -30,7 +30,7 @@ from deploy.zenoh_secure import (
     tls_endpoint,
     write_json5,
 )
-from protocol.keys import describe_key, feed_liveliness_key, scene_key
+from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
 
 REPO = Path(__file__).resolve().parents[3]
 TEMPLATES = REPO / "deploy/zenoh"

@@ -16,8 +16,8 @@ from obstacle_feed.app import (
     scenario_time_s,
 )
 from obstacle_feed.config import load_config
-from protocol.obstacles import decode_scene, encode_scene
-from protocol.scenario_file import load_scenario
+from protocol.wire.obstacles import decode_scene, encode_scene
+from protocol.world.scenario_file import load_scenario
 
 PERIOD = 10_000_000  # 100 Hz [ns]
 

@@ -1,4 +1,4 @@
-"""Cell files (protocol/cell.py): loading, validation, frames, capsule obstacles."""
+"""Cells (protocol/world/cell.py): loading, validation, frames, capsule obstacles."""
 
 from __future__ import annotations
 
@@ -8,7 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from protocol.cell import (
+from protocol.wire.keys import arm_capsules_key, arm_truth_key
+from protocol.wire.obstacles import Obstacle, ObstacleSchemaError, Shape
+from protocol.world.cell import (
     ARM_OBSTACLE_ID_BASE,
     MAX_ARMS,
     MAX_CAPSULES_PER_ARM,
@@ -19,11 +21,9 @@ from protocol.cell import (
     parse_arm_source,
     quaternion_multiply,
 )
-from protocol.keys import arm_capsules_key, arm_truth_key
-from protocol.obstacles import Obstacle, ObstacleSchemaError, Shape
-from protocol.scenario_file import CellError, load_cell, parse_cell
+from protocol.world.scenario_file import CellError, load_cell, parse_cell
 
-CELLS = Path(__file__).resolve().parents[3] / "protocol/scenarios/cells"
+CELLS = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/cells"
 ARM = """
 [[arms]]
 name = "{name}"

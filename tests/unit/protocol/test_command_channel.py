@@ -1,4 +1,4 @@
-"""The swerve command channel's register map (protocol/command_channel.py)."""
+"""The swerve command channel's register map (protocol/rtde/command_channel.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,6 @@ from typing import Any
 
 import pytest
 
-from protocol import command_channel as cc
 from protocol.rtde import (
     INPUTS,
     OUTPUTS,
@@ -15,6 +14,7 @@ from protocol.rtde import (
     input_type,
     output_type,
 )
+from protocol.rtde import command_channel as cc
 from tests.unit.protocol.rtde_pair import ConnectionPair
 
 

@@ -18,15 +18,15 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from protocol.obstacles import Obstacle
-from protocol.robots import UR5E
-from protocol.scenario import (
+from protocol.wire.obstacles import Obstacle
+from protocol.world.robots import UR5E
+from protocol.world.scenario import (
     Scenario,
     StaticMotion,
     TaskKind,
     WaypointMotion,
 )
-from protocol.scenario_file import list_scenarios, load_scenario
+from protocol.world.scenario_file import list_scenarios, load_scenario
 from robot_emulator.clearance import capsule_clearances, segment_segment_distances
 from robot_emulator.kinematics import (
     capsule_segments_in_base,
@@ -37,7 +37,7 @@ from robot_emulator.kinematics import (
 
 Array = npt.NDArray[np.float64]
 COMPARISON = ["blocked_path", "elbow_approach", "fast_crossing", "self_collision"]
-FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/scenarios/FORMAT.md"
+FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 NAMES = [c.name for c in UR5E.capsules]
 STRUCTURAL_PAIRS = {("base", "upper_arm"), ("wrist_1", "wrist_3")}
 """Non-adjacent capsule pairs the structure holds at a fixed small distance."""

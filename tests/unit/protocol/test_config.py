@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from protocol.config import (
+from protocol.process.config import (
     NOT_A_KEY,
     ConfigError,
     Layer,

@@ -7,19 +7,19 @@ from typing import Any
 import msgpack
 import pytest
 
-from protocol.feed_description import (
+from protocol.wire.feed_description import (
     DESCRIPTION_VERSION,
     FeedDescription,
     decode_description,
     encode_description,
 )
-from protocol.obstacles import (
+from protocol.wire.obstacles import (
     MAX_MESSAGE_BYTES,
     ObstacleSchemaError,
     Scene,
     encode_scene,
 )
-from protocol.scenario_file import load_scenario
+from protocol.world.scenario_file import load_scenario
 
 SCENE = Scene(
     42,

@@ -16,7 +16,7 @@ from typing import TypeVar
 
 import pytest
 
-from protocol.obstacles import Obstacle, Scene, Shape
+from protocol.wire.obstacles import Obstacle, Scene, Shape
 from tests.fuzz.run import TARGETS, TargetResult, parse_log
 
 T = TypeVar("T")

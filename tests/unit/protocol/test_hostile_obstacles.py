@@ -21,12 +21,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol.feed_description import (
+from protocol.wire.feed_description import (
     FeedDescription,
     decode_description,
     encode_description,
 )
-from protocol.obstacles import (
+from protocol.wire.obstacles import (
     MAX_COORDINATE_M,
     MAX_MESSAGE_BYTES,
     MAX_OBSTACLES,

@@ -22,15 +22,15 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from protocol.obstacles import Obstacle
-from protocol.robots import IIWA7
-from protocol.scenario import (
+from protocol.wire.obstacles import Obstacle
+from protocol.world.robots import IIWA7
+from protocol.world.scenario import (
     Scenario,
     StaticMotion,
     TaskKind,
     WaypointMotion,
 )
-from protocol.scenario_file import list_scenarios, load_scenario
+from protocol.world.scenario_file import list_scenarios, load_scenario
 from robot_emulator.clearance import capsule_clearances, segment_segment_distances
 from robot_emulator.kinematics import (
     capsule_segments_in_base,
@@ -49,7 +49,7 @@ IIWA_SET = [
     "iiwa_fast_crossing",
 ]
 COMPARISON = ["iiwa_blocked_path", "iiwa_elbow_approach", "iiwa_fast_crossing"]
-FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/scenarios/FORMAT.md"
+FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 NAMES = [c.name for c in IIWA7.capsules]
 Q_MIN = np.array(IIWA7.q_min)
 Q_MAX = np.array(IIWA7.q_max)

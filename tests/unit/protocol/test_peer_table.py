@@ -1,19 +1,19 @@
-"""The peer table both processes of an arm keep (protocol/peer_table.py)."""
+"""The peer table both processes of an arm keep (protocol/world/peer_table.py)."""
 
 from __future__ import annotations
 
 import pytest
 
-from protocol.cell import ARM_OBSTACLE_ID_BASE, MAX_CAPSULES_PER_ARM, Cell
-from protocol.keys import arm_truth_key
-from protocol.obstacles import Obstacle, Shape, encode_scene
-from protocol.peer_table import (
+from protocol.wire.keys import arm_truth_key
+from protocol.wire.obstacles import Obstacle, Shape, encode_scene
+from protocol.world.cell import ARM_OBSTACLE_ID_BASE, MAX_CAPSULES_PER_ARM, Cell
+from protocol.world.peer_table import (
     Arrival,
     PeerTable,
     capsule_scene,
     obstacles_in_base,
 )
-from protocol.scenario_file import load_cell
+from protocol.world.scenario_file import load_cell
 
 SEGMENT = ((0.0, 0.0, 0.1), (0.0, 0.0, 0.5), 0.05)
 

@@ -1,4 +1,4 @@
-"""protocol.realtime: the SCHED_FIFO request, its refusal and the reason given.
+"""protocol.process.realtime: the SCHED_FIFO request, its refusal and the reason given.
 
 The kernel is replaced by a fake here (a unit test must not change the
 scheduling of the worker it runs in); tests/integration checks the real call
@@ -11,8 +11,8 @@ import os
 
 import pytest
 
-from protocol import realtime
-from protocol.realtime import Scheduling, request_realtime
+from protocol.process import realtime
+from protocol.process.realtime import Scheduling, request_realtime
 
 
 class FakeKernel:
@@ -115,7 +115,7 @@ def test_enter_realtime_logs_the_grant_and_warns_of_a_refusal(
 ) -> None:
     granting = FakeKernel([101])
     granting.install(monkeypatch, listed=[101])
-    with caplog.at_level("INFO", logger="protocol.realtime"):
+    with caplog.at_level("INFO", logger="protocol.process.realtime"):
         assert realtime.enter_realtime(80).realtime
     assert caplog.records[-1].levelname == "INFO"
     assert caplog.records[-1].getMessage() == "scheduling: SCHED_FIFO priority 80"
@@ -123,7 +123,7 @@ def test_enter_realtime_logs_the_grant_and_warns_of_a_refusal(
     refusing = FakeKernel([101], refuse=PermissionError(1, "Operation not permitted"))
     refusing.install(monkeypatch, listed=[101])
     caplog.clear()
-    with caplog.at_level("INFO", logger="protocol.realtime"):
+    with caplog.at_level("INFO", logger="protocol.process.realtime"):
         assert not realtime.enter_realtime(70).realtime
     (record,) = caplog.records
     assert record.levelname == "WARNING"
@@ -131,6 +131,6 @@ def test_enter_realtime_logs_the_grant_and_warns_of_a_refusal(
     assert "rt_priority = 0 asks for nothing" in record.getMessage()
 
     caplog.clear()
-    with caplog.at_level("INFO", logger="protocol.realtime"):
+    with caplog.at_level("INFO", logger="protocol.process.realtime"):
         realtime.enter_realtime(0)
     assert not caplog.records, "nothing asked, nothing said"

@@ -1,4 +1,4 @@
-"""Unit tests for the robot descriptions in ``protocol.robots``."""
+"""Unit tests for the robot descriptions in ``protocol.world.robots``."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
-import protocol.robots
-from protocol.robots import (
+import protocol.world.robots
+from protocol.world.robots import (
     DESCRIPTIONS,
     UR5E,
     Capsule,
@@ -196,7 +196,7 @@ def test_capsule_validation(args: tuple[Any, ...], match: str) -> None:
 
 # ------------------------------------------------------------------ purity
 def test_protocol_robots_imports_only_the_stdlib() -> None:
-    package = Path(protocol.robots.__file__).parent
+    package = Path(protocol.world.robots.__file__).parent
     imported: set[str] = set()
     for path in package.glob("*.py"):
         tree = ast.parse(path.read_text(), filename=str(path))
@@ -208,4 +208,4 @@ def test_protocol_robots_imports_only_the_stdlib() -> None:
                 imported.add(node.module.split(".")[0])
     assert imported, "no imports found: the scan is broken"
     foreign = {m for m in imported if m not in sys.stdlib_module_names} - {"protocol"}
-    assert not foreign, f"protocol.robots imports non-stdlib modules: {foreign}"
+    assert not foreign, f"protocol.world.robots imports non-stdlib modules: {foreign}"

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from protocol.robots import DESCRIPTIONS, IIWA7, RobotDescription, get_description
+from protocol.world.robots import DESCRIPTIONS, IIWA7, RobotDescription, get_description
 from robot_emulator.kinematics import (
     capsule_segments_in_base,
     geometric_jacobian,

@@ -1,4 +1,4 @@
-"""Scenarios (protocol/scenario.py): shipped files, motions, tasks, paper cases."""
+"""Scenarios (protocol/world/scenario.py): shipped files, motions, tasks, cases."""
 
 from __future__ import annotations
 
@@ -13,9 +13,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.obstacles import Scene, Shape, decode_scene, encode_scene
-from protocol.robots import get_description
-from protocol.scenario import (
+from protocol.wire.obstacles import Scene, Shape, decode_scene, encode_scene
+from protocol.world.robots import get_description
+from protocol.world.scenario import (
     MotionKind,
     ObstacleSpec,
     PeriodicMotion,
@@ -26,7 +26,7 @@ from protocol.scenario import (
     TaskKind,
     WaypointMotion,
 )
-from protocol.scenario_file import (
+from protocol.world.scenario_file import (
     list_scenarios,
     load_scenario,
     parse_scenario,
@@ -47,7 +47,7 @@ COMPARISON_UR5E = ["blocked_path", "elbow_approach", "fast_crossing", "self_coll
 # not by this file's keep-clear tests.
 COMPARISON_IIWA7 = ["iiwa_blocked_path", "iiwa_elbow_approach", "iiwa_fast_crossing"]
 """The UR5e comparison set; its own tests: ``test_comparison_scenarios.py``."""
-FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/scenarios/FORMAT.md"
+FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 FD_STEP_S = 1e-6
 
 

@@ -1,4 +1,4 @@
-"""Reading scenario files (protocol/scenario_file.py): errors name the file and key."""
+"""Scenario files (protocol/world/scenario_file.py): errors name the file and key."""
 
 from __future__ import annotations
 
@@ -7,13 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from protocol.scenario import (
+from protocol.world.scenario import (
     PeriodicMotion,
     Profile,
     Task,
     TaskKind,
 )
-from protocol.scenario_file import (
+from protocol.world.scenario_file import (
     ScenarioError,
     list_scenarios,
     load_scenario,

@@ -1,4 +1,4 @@
-"""protocol.stats: the one percentile definition, held against numpy.percentile."""
+"""protocol.process.stats: the one percentile, held against numpy.percentile."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from protocol.stats import percentile, percentiles, summarize
+from protocol.process.stats import percentile, percentiles, summarize
 
 # Bounded so that differences of two values never overflow.
 finite_floats = st.floats(

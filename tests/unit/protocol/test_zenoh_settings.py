@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from protocol.zenoh_settings import (
+from protocol.process.zenoh_settings import (
     endpoint_host,
     is_loopback_endpoint,
     subscriber_settings,

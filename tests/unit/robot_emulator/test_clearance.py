@@ -23,9 +23,9 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from protocol.command_channel import CLEARANCE_REGISTER
-from protocol.obstacles import Obstacle, Shape
-from protocol.robots import UR5E
+from protocol.rtde.command_channel import CLEARANCE_REGISTER
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
 from robot_emulator.clearance import (
     NO_OBSTACLES,
     NO_OBSTACLES_REGISTER_M,

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from protocol import command_channel as cc
-from protocol.robots import UR5E
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import UR5E
 from tests.support.hostile_robot import Command, SwerveBench
 
 HOSTILE = settings(

@@ -7,9 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from protocol import command_channel as cc
-from protocol.config import ConfigError
-from protocol.robots import IIWA7, UR5E
+from protocol.process.config import ConfigError
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import IIWA7, UR5E
 from robot_emulator.app import build_robot, robot_name
 from robot_emulator.config import DEFAULT_ROBOT, EmulatorConfig
 from robot_emulator.errors import EmulatorError

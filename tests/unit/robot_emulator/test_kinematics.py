@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from protocol.robots import UR5E
+from protocol.world.robots import UR5E
 from robot_emulator.kinematics import (
     Kinematics,
     Vector,

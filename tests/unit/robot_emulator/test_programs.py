@@ -7,8 +7,8 @@ import re
 
 import pytest
 
-from protocol import command_channel as cc
-from protocol.robots import UR5E
+from protocol.rtde import command_channel as cc
+from protocol.world.robots import UR5E
 from robot_emulator.programs import (
     is_complete_program,
     load_swerve_program,

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from protocol.robots import UR5E, get_description
+from protocol.world.robots import UR5E, get_description
 from robot_emulator.clearance import segment_segment_distances
 from robot_emulator.kinematics import capsule_segments_in_base
 from robot_emulator.self_clearance import (

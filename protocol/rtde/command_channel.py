@@ -65,7 +65,7 @@ UR clients, and registers 24-47 are the range UR reserves for external
 clients, so the extension adds no variable a UR controller lacks. A UR
 client that never asks for these registers is not affected; one that reads
 them from a UR arm reads zeros. The URScript program
-(``protocol/urscript/swerve_control.script``) is the UR (six-joint)
+(``protocol/rtde/urscript/swerve_control.script``) is the UR (six-joint)
 realisation and reads none of the extension registers.
 """
 

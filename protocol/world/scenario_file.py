@@ -1,11 +1,11 @@
 r"""Reading scenario and cell TOML files: one validating reader for both.
 
-The models (:mod:`protocol.scenario`, :mod:`protocol.cell`) are pure data and
-maths; this module turns the files users write into them, and refuses what is
+The models (:mod:`protocol.world.scenario`, :mod:`protocol.world.cell`) are pure
+data and maths; this module turns the files users write into them, and refuses what is
 wrong with an error that names the file and the dotted key
 (``case2.toml: obstacles[1].speed: must be > 0, got 0``). The format is
-documented for users in ``protocol/scenarios/FORMAT.md``; the shipped files
-live beside it (cells in ``protocol/scenarios/cells/``) and load by bare name.
+documented for users in ``protocol/world/scenarios/FORMAT.md``; the shipped files
+live beside it (cells in ``protocol/world/scenarios/cells/``) and load by bare name.
 
 Pure (stdlib only: no numpy or clocks; the only I/O is reading the files),
 like the rest of :mod:`protocol`.
@@ -24,7 +24,14 @@ from importlib.resources.abc import Traversable
 from pathlib import Path
 from typing import Any, Final, TypeVar
 
-from protocol.cell import (
+from protocol.wire.obstacles import (
+    MAX_COORDINATE_M,
+    SIZE_FIELDS,
+    Quaternion,
+    Shape,
+    Vec3,
+)
+from protocol.world.cell import (
     MAX_ANGLE_DEG,
     MAX_ARM_NAME_LENGTH,
     MAX_ARMS,
@@ -33,9 +40,8 @@ from protocol.cell import (
     Cell,
     CellArm,
 )
-from protocol.obstacles import MAX_COORDINATE_M, SIZE_FIELDS, Quaternion, Shape, Vec3
-from protocol.robots import get_description
-from protocol.scenario import (
+from protocol.world.robots import get_description
+from protocol.world.scenario import (
     DEFAULT_FEED_RATE_HZ,
     FEED_RATE_MAX_HZ,
     FEED_RATE_MIN_HZ,
@@ -63,7 +69,7 @@ __all__ = [
     "parse_scenario",
 ]
 
-_SHIPPED_PACKAGE: Final = "protocol"
+_SHIPPED_PACKAGE: Final = "protocol.world"
 _SCENARIO_DIR: Final = "scenarios"
 _CELL_DIR: Final = "scenarios/cells"
 _SUFFIX: Final = ".toml"
@@ -192,7 +198,7 @@ def parse_scenario(
     """Parse and validate scenario TOML text.
 
     Args:
-        text: The TOML document (format: ``protocol/scenarios/FORMAT.md``).
+        text: The TOML document (format: ``protocol/world/scenarios/FORMAT.md``).
         source: What to call the text in errors (a path).
         default_name: The name when the document sets none.
         source_path: Stored as :attr:`Scenario.source_path`.
@@ -212,8 +218,8 @@ def load_cell(name_or_path: str) -> Cell:
     """Load a cell by shipped name (``"two_arm_cell"``) or from a file path.
 
     Args:
-        name_or_path: A bare name of a file in ``protocol/scenarios/cells/``, or the
-            path of a TOML file (anything ending in ``.toml`` or holding a
+        name_or_path: A bare name of a file in ``protocol/world/scenarios/cells/``,
+            or the path of a TOML file (anything ending in ``.toml`` or holding a
             ``/``).
 
     Returns:
@@ -255,7 +261,7 @@ def parse_cell(
     """Parse and validate cell TOML text.
 
     Args:
-        text: The TOML document (format: ``protocol/scenarios/FORMAT.md``).
+        text: The TOML document (format: ``protocol/world/scenarios/FORMAT.md``).
         source: What to call the text in errors (a path).
         default_name: The name when the document sets none.
         source_path: Stored as :attr:`Cell.source_path`.

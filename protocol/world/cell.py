@@ -6,23 +6,23 @@ base frame*, as every scenario is) and the pose of its base in the cell's
 **world frame** (:class:`BasePose`). Each arm's controller publishes its link
 capsules in the world frame and treats the other arms' capsules, turned into
 its own base frame, as moving obstacles; each emulator does the same with its
-true capsules for the ground truth (keys in :mod:`protocol.keys`:
+true capsules for the ground truth (keys in :mod:`protocol.wire.keys`:
 ``arm_capsules_key``, ``arm_truth_key``). The payload is the ordinary
-:class:`protocol.obstacles.Scene`, with one capsule (or sphere) obstacle per
+:class:`protocol.wire.obstacles.Scene`, with one capsule (or sphere) obstacle per
 link capsule, ids from :func:`arm_obstacle_id`, and ``source`` naming the arm
 (:func:`arm_source`).
 
 Cells are written as TOML files, read and validated by
-:func:`protocol.scenario_file.load_cell`; the format is documented for users in
-``protocol/scenarios/FORMAT.md`` ("Cells"). The shipped ``two_arm_cell.toml``
-and its arm scenarios live in ``protocol/scenarios/cells/`` (not beside the
-scenarios, so that :func:`protocol.scenario_file.list_scenarios` keeps listing
+:func:`protocol.world.scenario_file.load_cell`; the format is documented for users in
+``protocol/world/scenarios/FORMAT.md`` ("Cells"). The shipped ``two_arm_cell.toml``
+and its arm scenarios live in ``protocol/world/scenarios/cells/`` (not beside the
+scenarios, so that :func:`protocol.world.scenario_file.list_scenarios` keeps listing
 scenarios only).
 
 Frames: a base pose is ``T_world_base``: ``p_world = R p_base + t`` with
 ``R = Rz(yaw) Ry(pitch) Rx(roll)`` of ``base_rpy_deg = [roll, pitch, yaw]``
 (fixed axes x, then y, then z: URDF's ``rpy``) and ``t = base_position``.
-Quaternions are ``(x, y, z, w)`` as in :mod:`protocol.obstacles`.
+Quaternions are ``(x, y, z, w)`` as in :mod:`protocol.wire.obstacles`.
 
 Pure data and maths (stdlib only: no numpy, clocks or I/O), like the rest of
 :mod:`protocol`.
@@ -35,8 +35,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Final
 
-from protocol.obstacles import Obstacle, Quaternion, Shape, Vec3
-from protocol.scenario import Scenario
+from protocol.wire.obstacles import Obstacle, Quaternion, Shape, Vec3
+from protocol.world.scenario import Scenario
 
 __all__ = [
     "ARM_OBSTACLE_ID_BASE",
@@ -207,7 +207,7 @@ class BasePose:
         """``o`` (world frame) in this base frame: pose and velocity turned.
 
         Raises:
-            protocol.obstacles.ObstacleSchemaError: The result is beyond the
+            protocol.wire.obstacles.ObstacleSchemaError: The result is beyond the
                 schema's coordinate range (an arm 100 m away).
         """
         return Obstacle(
@@ -242,7 +242,7 @@ def capsule_obstacle(
         velocity: Linear velocity of the centre (3,) [m/s].
 
     Raises:
-        protocol.obstacles.ObstacleSchemaError: A value the schema refuses
+        protocol.wire.obstacles.ObstacleSchemaError: A value the schema refuses
             (non-finite, out of range, radius <= 0).
     """
     a = (float(p0[0]), float(p0[1]), float(p0[2]))

@@ -9,13 +9,13 @@ scenario time ``t`` [s], so two processes given the same start instant compute
 the same world without talking to each other.
 
 Scenarios are written as TOML files, read and validated by
-:func:`protocol.scenario_file.load_scenario`; the format is documented for users
-in ``protocol/scenarios/FORMAT.md``, and the shipped files (``case1`` …
+:func:`protocol.world.scenario_file.load_scenario`; the format is documented for users
+in ``protocol/world/scenarios/FORMAT.md``, and the shipped files (``case1`` …
 ``case3`` of the UR5e paper, and ``moving_crowd``) live beside it.
 
 Frames and units: every position, velocity and orientation is in the robot
 base frame (UR's ``base``, the frame of ``actual_TCP_pose``), SI units (m, s,
-rad, m/s). Quaternions are ``(x, y, z, w)`` as in :mod:`protocol.obstacles`.
+rad, m/s). Quaternions are ``(x, y, z, w)`` as in :mod:`protocol.wire.obstacles`.
 
 Time: scenario time ``t`` starts at 0 when the run starts. For ``t < 0``
 everything is in its state at ``t = 0`` (a run that has not started yet shows
@@ -34,7 +34,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Final, NamedTuple
 
-from protocol.obstacles import (
+from protocol.wire.obstacles import (
     Obstacle,
     Quaternion,
     Shape,
@@ -425,9 +425,9 @@ class ObstacleSpec:
 
     Attributes:
         id: Identifier, unique in the scenario, in ``[0, 2^31)``; becomes
-            :attr:`protocol.obstacles.Obstacle.id`.
+            :attr:`protocol.wire.obstacles.Obstacle.id`.
         shape: The primitive.
-        size: Per :data:`protocol.obstacles.SIZE_FIELDS` [m].
+        size: Per :data:`protocol.wire.obstacles.SIZE_FIELDS` [m].
         orientation: Unit quaternion ``(x, y, z, w)`` of the obstacle frame in
             the base frame; constant (obstacles translate, they do not turn).
         motion: How its centre moves.
@@ -456,7 +456,7 @@ class Scenario:
         name: Short name (the file's stem unless the file sets ``name``).
         description: Free text: what the scenario shows, deviations from its
             source.
-        robot: Robot description name (:func:`protocol.robots.get_description`).
+        robot: Robot description name (:func:`protocol.world.robots.get_description`).
         q0: Start joint positions [rad], ``dof`` entries.
         duration_s: How long a run lasts [s].
         task: What the TCP does.
@@ -482,7 +482,7 @@ class Scenario:
             t: Scenario time [s]; before 0 the state at 0 is returned.
 
         Returns:
-            One :class:`protocol.obstacles.Obstacle` per spec, in file order,
+            One :class:`protocol.wire.obstacles.Obstacle` per spec, in file order,
             position [m] and velocity [m/s] in the base frame.
 
         Raises:

@@ -1,6 +1,6 @@
 r"""The other arms of a cell, as both processes of an arm keep them: a peer table.
 
-In a cell (:mod:`protocol.cell`) each arm's controller
+In a cell (:mod:`protocol.world.cell`) each arm's controller
 (``controller.arm_link``) and emulator (``robot_emulator.peer_arms``)
 publish the arm's link capsules in the world frame and take every other
 arm's as obstacles. The two differ in where the capsules come from (the
@@ -8,7 +8,7 @@ controller's belief, the emulator's truth) and in their I/O; what they share
 is here, pure:
 
 * :func:`capsule_scene`: an arm's capsules (base frame) as the world-frame
-  :class:`protocol.obstacles.Scene` that travels.
+  :class:`protocol.wire.obstacles.Scene` that travels.
 * :class:`PeerTable`: one :class:`Peer` per other arm, what is known of it.
   :meth:`PeerTable.receive` decodes and validates a message from a peer's
   key, checks it comes from that arm and is newer (by ``stamp_ns``) than the
@@ -26,7 +26,14 @@ import enum
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from protocol.cell import (
+from protocol.wire.obstacles import (
+    Obstacle,
+    ObstacleSchemaError,
+    Scene,
+    Vec3,
+    decode_scene,
+)
+from protocol.world.cell import (
     BasePose,
     Cell,
     CellArm,
@@ -34,13 +41,6 @@ from protocol.cell import (
     arm_source,
     capsule_obstacle,
     parse_arm_source,
-)
-from protocol.obstacles import (
-    Obstacle,
-    ObstacleSchemaError,
-    Scene,
-    Vec3,
-    decode_scene,
 )
 
 __all__ = ["Arrival", "Peer", "PeerTable", "capsule_scene", "obstacles_in_base"]
@@ -71,11 +71,11 @@ def capsule_scene(
 
     Returns:
         One capsule obstacle per segment (a sphere for a point capsule), id
-        :func:`protocol.cell.arm_obstacle_id`, pose and velocity in the world
-        frame; ``source`` from :func:`protocol.cell.arm_source`.
+        :func:`protocol.world.cell.arm_obstacle_id`, pose and velocity in the world
+        frame; ``source`` from :func:`protocol.world.cell.arm_source`.
 
     Raises:
-        protocol.obstacles.ObstacleSchemaError: A value the schema refuses.
+        protocol.wire.obstacles.ObstacleSchemaError: A value the schema refuses.
     """
     base = arm.base
     obstacles = tuple(
@@ -97,7 +97,7 @@ def obstacles_in_base(scene: Scene, base: BasePose) -> tuple[Obstacle, ...]:
     """A peer's world-frame capsules in the base frame ``base`` (this arm's).
 
     Raises:
-        protocol.obstacles.ObstacleSchemaError: A converted obstacle is out of
+        protocol.wire.obstacles.ObstacleSchemaError: A converted obstacle is out of
             the schema's range.
     """
     return tuple(base.obstacle_to_base(o) for o in scene.obstacles)
@@ -164,7 +164,7 @@ class PeerTable:
         cell: The cell.
         arm: The owner's arm in it.
         key: The zenoh key of an arm's messages, ``key(cell_name, arm_name)``
-            (:func:`protocol.keys.arm_capsules_key` or ``arm_truth_key``).
+            (:func:`protocol.wire.keys.arm_capsules_key` or ``arm_truth_key``).
 
     Raises:
         KeyError: ``arm`` is not in the cell.

@@ -29,7 +29,7 @@ def _check(cell: str) -> str:
 
 
 def scene_key(cell: str = DEFAULT_CELL) -> str:
-    """Where the feed publishes :class:`protocol.obstacles.Scene` messages."""
+    """Where the feed publishes :class:`protocol.wire.obstacles.Scene` messages."""
     return f"{_PREFIX}/{_check(cell)}/obstacles/scene"
 
 
@@ -52,9 +52,9 @@ def _check_arm(arm: str) -> str:
 def arm_capsules_key(cell: str, arm: str) -> str:
     """Where an arm's controller publishes its link capsules (its belief).
 
-    The payload is a :class:`protocol.obstacles.Scene` whose obstacles are the
+    The payload is a :class:`protocol.wire.obstacles.Scene` whose obstacles are the
     arm's link capsules in the cell's **world** frame at the measured joint
-    positions, ``source`` the arm's name (:mod:`protocol.cell`).
+    positions, ``source`` the arm's name (:mod:`protocol.world.cell`).
     """
     return f"{_PREFIX}/{_check(cell)}/arms/{_check_arm(arm)}/capsules"
 

@@ -1,6 +1,6 @@
 """URScript programs shipped with swerve, as text.
 
-``swerve_control.script`` implements :mod:`protocol.command_channel` on a real UR
+``swerve_control.script`` implements :mod:`protocol.rtde.command_channel` on a real UR
 arm. It lives here, with the register map it spells, because two processes need
 it: the controller uploads it to the robot's port 30003, and the emulator
 recognises it by name and emulates it natively.

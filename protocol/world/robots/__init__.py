@@ -2,7 +2,7 @@
 
 Use :func:`get_description` to look a robot up by name, or import a constant
 such as :data:`UR5E` or :data:`IIWA7` directly. See
-:mod:`protocol.robots.description` for the frame and DH conventions, and
+:mod:`protocol.world.robots.description` for the frame and DH conventions, and
 ``README.md`` beside this file for how a robot other than a six-joint UR arm
 travels over RTDE.
 """
@@ -13,9 +13,9 @@ from collections.abc import Mapping
 from types import MappingProxyType
 from typing import Final
 
-from protocol.robots.description import Capsule, Point3, RobotDescription
-from protocol.robots.iiwa7 import IIWA7
-from protocol.robots.ur5e import UR5E
+from protocol.world.robots.description import Capsule, Point3, RobotDescription
+from protocol.world.robots.iiwa7 import IIWA7
+from protocol.world.robots.ur5e import UR5E
 
 __all__ = [
     "DESCRIPTIONS",

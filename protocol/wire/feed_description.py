@@ -1,7 +1,7 @@
 """The obstacle feed's self-description (msgpack), answered on its queryable.
 
 A client that joins late, or wants to check what it is listening to, queries
-:func:`protocol.keys.describe_key` and gets one :class:`FeedDescription`: which
+:func:`protocol.wire.keys.describe_key` and gets one :class:`FeedDescription`: which
 scenario the feed plays, at what rate, on which clock, and the last scene it
 published (so the client has the world at once, without waiting for the next
 put).
@@ -9,11 +9,11 @@ put).
 Wire layout (msgpack, ``schema_version`` 1): a map
 ``{"v": 1, "scenario": str, "rate_hz": float, "start_at_ns": int,
 "duration_s": float, "overruns": int, "seq": int | nil, "scene": bin | nil}``
-where ``scene`` holds the bytes of :func:`protocol.obstacles.encode_scene` and
+where ``scene`` holds the bytes of :func:`protocol.wire.obstacles.encode_scene` and
 ``seq`` repeats its sequence number (``nil`` before the first scene).
 
 Decoding validates every field and the embedded scene; a rejected message
-raises :class:`protocol.obstacles.ObstacleSchemaError`, as for scenes.
+raises :class:`protocol.wire.obstacles.ObstacleSchemaError`, as for scenes.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from typing import Any, Final
 
 import msgpack
 
-from protocol.obstacles import (
+from protocol.wire.obstacles import (
     MAX_MESSAGE_BYTES,
     ObstacleSchemaError,
     Scene,

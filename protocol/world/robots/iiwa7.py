@@ -2,7 +2,7 @@ r"""KUKA LBR iiwa 7 R800: DH table, joint limits and capsule model.
 
 The 7-DOF arm of the seed 003 paper (proximity servoing on a "Kuka LBR iiwa 7
 R800", Sec. III). It is not a UR arm: the emulator serves it over RTDE with
-the joint-count extension of :mod:`protocol.command_channel` (joints 0-5 in
+the joint-count extension of :mod:`protocol.rtde.command_channel` (joints 0-5 in
 the standard ``VECTOR6D`` fields, joint 6 in extension registers).
 
 Sources:
@@ -44,7 +44,7 @@ Sources:
     * Program-stop deceleration: our choice, 4 rad/s^2 as for the UR5e; it is
       below every joint's acceleration limit.
 
-Frames (as in :mod:`protocol.robots.description`). At ``q = 0`` the arm
+Frames (as in :mod:`protocol.world.robots.description`). At ``q = 0`` the arm
 stands straight up along the base z axis, with every frame's x axis along
 base x: frames 1 and 2 sit at height 0.340 m (the A2 axis), 3 and 4 at
 0.740 m (A4), 5 and 6 at 1.140 m (A6) and frame 7, the flange, at 1.266 m
@@ -96,7 +96,7 @@ from __future__ import annotations
 import math
 from typing import Final
 
-from protocol.robots.description import Capsule, RobotDescription
+from protocol.world.robots.description import Capsule, RobotDescription
 
 __all__ = ["IIWA7"]
 

@@ -30,7 +30,7 @@ Sources:
       size-3 joints r = 0.055-0.06 m, upper-arm tube r = 0.05 m, forearm tube
       r = 0.038 m, wrist housings r = 0.04 m).
 
-Capsule derivation (frames as in :mod:`protocol.robots.description`; at
+Capsule derivation (frames as in :mod:`protocol.world.robots.description`; at
 ``q = 0`` frame 1 has ``y_1`` up and ``z_1 = -y_0`` along the shoulder axis,
 and ``z_1 = z_2 = z_3`` are the three parallel axes, so "along the axis" below
 means along ``z``):
@@ -79,7 +79,7 @@ from __future__ import annotations
 import math
 from typing import Final
 
-from protocol.robots.description import Capsule, RobotDescription
+from protocol.world.robots.description import Capsule, RobotDescription
 
 __all__ = ["UR5E"]
 
