@@ -33,15 +33,14 @@ paused: the robot is never left with a velocity target.
 
 from __future__ import annotations
 
+import contextlib
 import gc
 import json
 import logging
 import math
-import signal
 import threading
 import time
 from pathlib import Path
-from types import FrameType
 from typing import Any, Final
 
 import numpy as np
@@ -65,6 +64,7 @@ from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from protocol.process.config import project_version
 from protocol.process.realtime import Scheduling, current_scheduling
+from protocol.process.signals import stop_on_signals
 from protocol.rtde import command_channel as cc
 from protocol.world.robots import get_description
 from protocol.world.scenario import Scenario
@@ -550,17 +550,10 @@ def run(
         ControllerError: the robot or the feed could not be reached, or the robot
             refused the setup.
     """
-    previous: dict[signal.Signals, Any] = {}
+    signals = contextlib.ExitStack()  # SIGINT/SIGTERM while no stop is given
     if stop is None:
         stop = threading.Event()
-        flag = stop
-
-        def _on_signal(signum: int, _frame: FrameType | None) -> None:
-            log.info("signal %s: stopping", signal.Signals(signum).name)
-            flag.set()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, _on_signal)
+        signals.enter_context(stop_on_signals(stop.set))
     run_ = _Run(config, stop)
     try:
         try:
@@ -581,8 +574,7 @@ def run(
         finally:
             session.close()  # type: ignore[no-untyped-call]
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signals.close()
         if config.out_dir:
             out = Path(config.out_dir)
             out.mkdir(parents=True, exist_ok=True)

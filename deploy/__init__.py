@@ -20,5 +20,5 @@ Experiments:
 Configuration and security:
     ``deploy/config/*.toml`` (deployment files), ``deploy/zenoh/*.json5``
     (zenoh templates), :mod:`deploy.zenoh_secure` (``swerve certs``: mutual
-    TLS and access control); :mod:`deploy.signals`: SIGINT/SIGTERM in one place.
+    TLS and access control).
 """

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-from deploy.signals import stop_on_signals
+from protocol.process.signals import stop_on_signals
 
 __all__ = ["LATENESS_EDGES_US", "Probe", "Stall", "main", "run"]
 

@@ -26,19 +26,19 @@ on. On stop, the feed undeclares its token, queryable and publisher
 
 from __future__ import annotations
 
+import contextlib
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from types import FrameType
 from typing import Any, Final
 
 from obstacle_feed.config import TABLE, FeedConfig
 from obstacle_feed.errors import ConfigError
 from obstacle_feed.publisher import ScenePublisher
 from obstacle_feed.zenoh_config import build_zenoh_config, endpoints_of
+from protocol.process.signals import stop_on_signals
 from protocol.process.zenoh_settings import is_loopback_endpoint
 from protocol.wire.feed_description import FeedDescription, encode_description
 from protocol.wire.obstacles import Scene, encode_scene
@@ -226,19 +226,12 @@ def run(
     first_ns = last_ns = 0
     cpu_start_s = time.process_time()
     ticker = Ticker(period_ns, clock.monotonic_ns())
-    previous: dict[signal.Signals, Any] = {}
+    signals = contextlib.ExitStack()  # SIGINT/SIGTERM while no stop is given
     link = ScenePublisher(zconfig, config.cell, describe, listen)
     try:
         if stop is None:
             stop = threading.Event()
-            flag = stop
-
-            def _on_signal(signum: int, _frame: FrameType | None) -> None:
-                log.info("signal %s: stopping", signal.Signals(signum).name)
-                flag.set()
-
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                previous[sig] = signal.signal(sig, _on_signal)
+            signals.enter_context(stop_on_signals(stop.set))
         log.info(
             "ready: publishing %s on %s at %g Hz, listening on %s",
             scenario.name,
@@ -292,8 +285,7 @@ def run(
                 )
     finally:
         link.close()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signals.close()
     elapsed_s = (last_ns - first_ns) / _NS_PER_S
     cpu_s = time.process_time() - cpu_start_s
     achieved = (seq - 1) / elapsed_s if seq > 1 and elapsed_s > 0 else 0.0

@@ -28,6 +28,7 @@ files with their format (``world/scenarios/FORMAT.md``).
 ``process/``: plumbing every process shares: layered typed configuration
 (:mod:`protocol.process.config`), zenoh session settings
 (:mod:`protocol.process.zenoh_settings`), the one percentile
-(:mod:`protocol.process.stats`) and real-time scheduling
-(:mod:`protocol.process.realtime`).
+(:mod:`protocol.process.stats`), real-time scheduling
+(:mod:`protocol.process.realtime`) and stop signals
+(:mod:`protocol.process.signals`).
 """

@@ -19,21 +19,21 @@ into a tick index immediately before the loop starts.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
-import signal
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from types import FrameType
 from typing import Any
 
 import zenoh
 
 from protocol.process.config import project_version, to_table
 from protocol.process.realtime import Scheduling, current_scheduling
+from protocol.process.signals import stop_on_signals
 from protocol.process.stats import summarize
 from protocol.wire.keys import scene_key
 from protocol.world.robots import get_description
@@ -288,17 +288,10 @@ def run(
     except BaseException:
         _close_source(source, session)
         raise
-    previous: dict[signal.Signals, Any] = {}
+    signals = contextlib.ExitStack()  # SIGINT/SIGTERM while no stop is given
     if stop is None:
         stop = threading.Event()
-        flag = stop
-
-        def _on_signal(signum: int, _frame: FrameType | None) -> None:
-            log.info("signal %s: stopping", signal.Signals(signum).name)
-            flag.set()
-
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, _on_signal)
+        signals.enter_context(stop_on_signals(stop.set))
     try:
         log.info(
             "ready: listening on %s",
@@ -319,8 +312,7 @@ def run(
     finally:
         server.close()
         _close_source(source, session)
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signals.close()
     result = summary(server)
     result["version"] = project_version()
     result["config"] = {TABLE: to_table(config)}

@@ -21,7 +21,7 @@ from typing import Any, Final
 
 from deploy.faultproxy.engine import DEFAULT_SPIN_US, DIRECTIONS, FaultProxy, ProxyError
 from deploy.faultproxy.model import DEFAULT_RTO_MS, FaultSettings, Transport
-from deploy.signals import stop_on_signals
+from protocol.process.signals import stop_on_signals
 
 __all__ = ["build_parser", "main", "parse_address", "settings_from"]
 

@@ -1,9 +1,10 @@
-"""SIGINT and SIGTERM for deploy's long-running tools, handled in one place.
+"""SIGINT and SIGTERM, handled in one place for every process and tool.
 
-A tool that runs until it is told to stop (the fault proxy, the stall probe)
-wraps its loop in :func:`stop_on_signals` with the callable that ends the
-loop; the handler only calls it, so the loop finishes its own clean-up (write
-the summary, close the sockets) and ``main`` returns 0.
+A process that runs until it is told to stop (the emulator, the feed, the
+controller, the fault proxy, the stall probe) wraps its loop in
+:func:`stop_on_signals` with the callable that ends the loop; the handler only
+calls it, so the loop finishes its own clean-up (zero velocity, close the
+sockets, write the summary) and ``main`` returns 0.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ def stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
     """
 
     def on_signal(signum: int, _frame: FrameType | None) -> None:
-        log.info("got %s: stopping", signal.Signals(signum).name)
+        log.info("signal %s: stopping", signal.Signals(signum).name)
         stop()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in STOP_SIGNALS}

@@ -7,7 +7,7 @@ import signal
 
 import pytest
 
-from deploy.signals import STOP_SIGNALS, stop_on_signals
+from protocol.process.signals import STOP_SIGNALS, stop_on_signals
 
 
 @pytest.mark.parametrize("sig", STOP_SIGNALS)
