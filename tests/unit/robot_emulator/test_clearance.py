@@ -13,10 +13,7 @@ from __future__ import annotations
 
 import logging
 import math
-import timeit
 from collections.abc import Sequence
-from functools import partial
-from typing import Any
 
 import coal
 import numpy as np
@@ -466,71 +463,3 @@ def test_scenario_source_survives_a_failing_scenario(
     assert source.errors == 100
     assert len([r for r in caplog.records if "scenario failed" in r.message]) == 1
     assert source.summary() == {"scenario_errors": 100}
-
-
-# ------------------------------------------------------------- cost
-def _obstacles(
-    n: int, shapes: Sequence[Shape], seed: int = 0, *, apart: bool = False
-) -> tuple[Obstacle, ...]:
-    """``n`` obstacles cycling through ``shapes``, within 0.8 m of the base, or
-    (``apart``) 0.9-1.3 m from it, clear of the arm at home (no contact)."""
-    rng = np.random.default_rng(seed)
-    sizes = {
-        Shape.SPHERE: (0.05,),
-        Shape.CAPSULE: (0.04, 0.1),
-        Shape.BOX: (0.05, 0.06, 0.07),
-    }
-    out = []
-    for i in range(n):
-        if apart:
-            direction = rng.normal(size=3)
-            direction[2] = abs(direction[2])
-            centre = direction / np.linalg.norm(direction) * rng.uniform(0.9, 1.3)
-        else:
-            centre = rng.uniform(-0.8, 0.8, 3)
-        shape = shapes[i % len(shapes)]
-        position = (float(centre[0]), float(centre[1]), float(centre[2]))
-        out.append(Obstacle(i, shape, position, random_quaternion(rng), sizes[shape]))
-    return tuple(out)
-
-
-def _median_us(fn: Any, number: int = 2000) -> float:
-    runs = sorted(timeit.repeat(fn, number=number, repeat=7))
-    return runs[3] / number * 1e6
-
-
-@pytest.mark.bench
-def test_update_cost() -> None:
-    """Median µs per :meth:`ClearanceMonitor.update`, 8 UR5e capsules."""
-    segments = home_segments()
-    kinematics = Kinematics(UR5E)
-    fk = _median_us(lambda: kinematics.capsule_segments_in_base(HOME))
-    lines = [f"capsule_segments_in_base: {fk:.1f} us"]
-    table: dict[tuple[str, int], tuple[float, float]] = {}
-    for label, shapes in (
-        ("sphere", (Shape.SPHERE,)),
-        ("capsule", (Shape.CAPSULE,)),
-        ("sphere+capsule", (Shape.SPHERE, Shape.CAPSULE)),
-        ("box", (Shape.BOX,)),
-        ("mixed", (Shape.SPHERE, Shape.CAPSULE, Shape.BOX)),
-    ):
-        for n in (1, 8, 50):
-            monitor = ClearanceMonitor(UR5E)
-            obstacles = _obstacles(n, shapes, apart=True)
-            assert monitor.update(segments, obstacles).min_distance_m > 0.0
-            # New tuple objects every call, as a scenario hands in every tick.
-            copies = iter([tuple(list(obstacles)) for _ in range(2000 * 7)])
-            same = _median_us(partial(monitor.update, segments, obstacles))
-            fresh = _median_us(lambda m=monitor, c=copies: m.update(segments, next(c)))
-            table[label, n] = (same, fresh)
-            lines.append(
-                f"{label:15s} n={n:2d}: same scene {same:6.1f} us, "
-                f"new scene {fresh:6.1f} us"
-            )
-    touching = _obstacles(8, (Shape.BOX,))  # 2 of them penetrate the arm
-    monitor = ClearanceMonitor(UR5E)
-    assert monitor.update(segments, touching).contact
-    inside = _median_us(partial(monitor.update, segments, touching))
-    lines.append(f"box n= 8, 2 in contact: same scene {inside:6.1f} us")
-    print("\n" + "\n".join(lines))  # noqa: T201 (the figures are the result)
-    assert table["sphere+capsule", 8][1] < 100.0

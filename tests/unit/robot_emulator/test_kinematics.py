@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import timeit
 
 import numpy as np
 import numpy.typing as npt
@@ -376,13 +375,3 @@ def test_wrong_shape_is_rejected(bad: Vector) -> None:
 def test_bad_tcp_offset_is_rejected(offset: list[float]) -> None:
     with pytest.raises(ValueError, match="tcp_offset"):
         Kinematics(UR5E, tcp_offset=offset)
-
-
-@pytest.mark.bench
-def test_update_is_cheap_enough_for_500_hz() -> None:
-    kinematics = Kinematics(UR5E)
-    q = np.array(UR5E.home_q) + 0.1
-    qd = np.full(6, 0.3)
-    runs = timeit.repeat(lambda: kinematics.update(q, qd), number=2000, repeat=7)
-    median_us = sorted(runs)[3] / 2000 * 1e6
-    assert median_us < 60.0

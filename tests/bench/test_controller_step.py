@@ -1,6 +1,6 @@
 """Step timing of the controller core (``-m bench``; excluded by default).
 
-Run: ``.venv/bin/python -m pytest tests/unit/controller -m bench -s -p
+Run: ``.venv/bin/python -m pytest tests/bench -m bench -s -p
 no:cacheprovider``. One cycle is :meth:`ControlStep.compute`: FK, all
 capsule-obstacle distances and the strategy (one critical pair with its
 Jacobian, two DLS inversions, saturation). One obstacle sits inside the
@@ -93,7 +93,7 @@ def test_step_timing_spheres(mode: Mode) -> None:
             f"  | median {again:6.1f}  p99 {again_p99:6.1f}  (a_v {activation:.2f})"
         )
         assert median < 2000.0  # a gross regression, not a budget
-    print("\n" + "\n".join(lines))  # noqa: T201
+    print("\n" + "\n".join(lines))
 
 
 @pytest.mark.bench
@@ -106,4 +106,4 @@ def test_step_timing_other_shapes(shape: Shape) -> None:
     for count in (1, 8):
         median, p99, _ = _time_steps(Mode.SIX_DOF, count, shape)
         lines.append(f"  {count:3d} obstacles: median {median:6.1f}  p99 {p99:6.1f}")
-    print("\n" + "\n".join(lines))  # noqa: T201
+    print("\n" + "\n".join(lines))
