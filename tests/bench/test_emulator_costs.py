@@ -35,7 +35,7 @@ def test_update_is_cheap_enough_for_500_hz() -> None:
     qd = np.full(6, 0.3)
     runs = timeit.repeat(lambda: kinematics.update(q, qd), number=2000, repeat=7)
     median_us = sorted(runs)[3] / 2000 * 1e6
-    print(f"\nKinematics.update: {median_us:.1f} us")  # noqa: T201 (the figure)
+    print(f"\nKinematics.update: {median_us:.1f} us")
     # An order of magnitude under the 2 ms tick (~20-60 us when measured).
     assert median_us < 200.0
 
