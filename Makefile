@@ -78,7 +78,7 @@ unit: $(DEV_STAMP)
 # Integration and interop tests start real processes on loopback and measure
 # rates and latencies: one at a time, so they do not load each other.
 integration: $(DEV_STAMP)
-	$(BIN)/python -m pytest tests/integration tests/interop $(ARGS)
+	$(BIN)/python -m pytest --durations=15 tests/integration tests/interop $(ARGS)
 
 test: lint typecheck imports unit integration
 

@@ -101,8 +101,8 @@ class ControllerConfig:
             states"). Off by default: on a 2-core machine that core is taken
             from the other processes.
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.process.realtime`), zenoh's threads included; 0 leaves
-            the scheduler alone. Under the emulator's (the robot) and above
+            (:mod:`protocol.process.realtime`), zenoh's threads included; 0 is
+            the ordinary scheduler. Under the emulator's (the robot) and above
             the feed's.
         cell_file: A cell of several arms: a cell name or file
             (:mod:`protocol.world.cell`); with ``arm``, this controller publishes

@@ -66,6 +66,13 @@ __all__ = ["CellOptions", "main", "run_cell"]
 log = logging.getLogger(__name__)
 
 START_LEAD_S: Final = 8.0
+ORDINARY_SCHEDULING: Final = ("--set", "rt_priority=0")
+"""Every process of a cell runs under the ordinary scheduler, unless its
+``--*-set rt_priority=N`` says otherwise. Five processes at 500 Hz on one small
+PC ask for about all of its cores; under ``SCHED_FIFO`` they then hit the
+kernel's real-time bandwidth limit (95 % of each second) and all stall at once
+for the rest of the second, where the ordinary scheduler degrades smoothly
+(docs/performance.md, "Real-time scheduling and the emulator's spin")."""
 """From starting the processes to the shared start instant [s]: five Python
 processes import pinocchio and zenoh on two cores in 3-5 s."""
 SETTLE_S: Final = 1.0
@@ -160,6 +167,7 @@ def run_cell(
                 "--duration",
                 "0",
                 *common,
+                *ORDINARY_SCHEDULING,
             ],
             run_dir / "feed.log",
             None,
@@ -188,6 +196,7 @@ def run_cell(
                     "--arm-listen",
                     truth_endpoints[arm.name],
                     *[x for e in others for x in ("--arm-connect", e)],
+                    *ORDINARY_SCHEDULING,
                     *options.emulator_args,
                 ],
                 arm_dir / "emulator.log",
@@ -238,7 +247,7 @@ def run_cell(
                 args += ["--duration", str(options.duration_s)]
             controller = _start(
                 f"controller-{arm.name}",
-                [*args, *options.controller_args],
+                [*args, *ORDINARY_SCHEDULING, *options.controller_args],
                 arm_dir / "controller.log",
                 _Status(status_stream, arm.name),
             )

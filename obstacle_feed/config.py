@@ -65,7 +65,7 @@ class FeedConfig:
             peers notice a frozen feed.
         spin_us: Busy-wait before each deadline [µs]; 0 only sleeps.
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.process.realtime`); 0 leaves the scheduler alone. Under
+            (:mod:`protocol.process.realtime`); 0 is the ordinary scheduler. Under
             the controller's: a late scene costs less than a late command.
         status_interval_s: Period of the status log line [s]; 0 disables it.
         allow_remote: Permit listen endpoints that are not loopback (other

@@ -72,7 +72,7 @@ class EmulatorConfig:
             None: :data:`ORDINARY_SPIN_US` under the ordinary scheduler, 0
             under ``SCHED_FIFO`` (see :func:`resolved_spin_us`).
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.process.realtime`); 0 leaves the scheduler alone. Above
+            (:mod:`protocol.process.realtime`); 0 is the ordinary scheduler. Above
             the controller's: the emulator is the robot, whose cycle nothing
             on the PC may delay.
         watchdog_cycles: Swerve program: cycles without a command before it

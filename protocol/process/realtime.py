@@ -7,7 +7,7 @@ time slice, and the loop misses its 2 ms deadline. With ``SCHED_FIFO`` a thread
 runs as soon as it is ready, ahead of every ordinary (``SCHED_OTHER``) thread.
 
 The emulator, the controller and the feed each ask for a priority at start
-(their ``rt_priority`` setting; 0 leaves the scheduler alone). Asking can fail:
+(their ``rt_priority`` setting; 0 is the ordinary scheduler). Asking can fail:
 without root or ``CAP_SYS_NICE`` and with an ``rtprio`` limit of 0
 (``ulimit -r``) the kernel refuses, and the process runs on, under the default
 scheduler, saying so. Linux keeps 5 % of each second for ordinary threads
@@ -102,10 +102,11 @@ def _thread_ids() -> list[int]:
 
 
 def request_realtime(priority: int) -> Scheduling:
-    """Put every thread of this process under ``SCHED_FIFO`` at ``priority``.
+    """Put every thread of this process under ``SCHED_FIFO`` at ``priority`` (or 0).
 
     Args:
-        priority: 1-99 (higher runs first); 0 asks for nothing.
+        priority: 1-99 (higher runs first); 0 puts every thread under the
+            ordinary scheduler (``SCHED_OTHER``), whatever it inherited.
 
     Returns:
         The scheduling now in force; when the kernel refused, the ordinary
@@ -116,15 +117,18 @@ def request_realtime(priority: int) -> Scheduling:
     """
     if not 0 <= priority <= MAX_PRIORITY:
         raise ValueError(f"real-time priority must be 0-{MAX_PRIORITY}, got {priority}")
-    if priority == 0:
-        return current_scheduling()
     if not hasattr(os, "sched_setscheduler"):
+        if priority == 0:
+            return Scheduling("unsupported", 0)
         return Scheduling("unsupported", 0, priority, "is not supported on this OS")
+    # 0 is the ordinary scheduler, set explicitly: a process started by a
+    # real-time parent (a launcher, the test harness) would inherit its policy.
+    policy = os.SCHED_FIFO if priority else os.SCHED_OTHER
     param = os.sched_param(priority)
     try:
         for tid in _thread_ids():
             try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+                os.sched_setscheduler(tid, policy, param)
             except ProcessLookupError:
                 continue  # the thread ended since the listing
     except PermissionError:
@@ -156,7 +160,7 @@ def enter_realtime(priority: int, logger: logging.Logger | None = None) -> Sched
     elif result.requested:
         out.warning(
             "scheduling: %s; deadlines will be missed when other work loads the "
-            "cores (rt_priority = 0 asks for nothing)",
+            "cores (rt_priority = 0 runs under the ordinary scheduler)",
             result.describe(),
         )
     return result

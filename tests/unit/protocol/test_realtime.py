@@ -81,12 +81,16 @@ def test_another_os_error_is_reported_with_its_message(
     assert not result.realtime
 
 
-def test_zero_asks_for_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
-    kernel = FakeKernel([101])
-    kernel.install(monkeypatch, listed=[101])
+def test_zero_puts_an_inherited_real_time_thread_back_under_the_ordinary_scheduler(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    kernel = FakeKernel([101, 102])
+    kernel.install(monkeypatch, listed=[101, 102])
+    assert request_realtime(50).realtime  # as a real-time parent would leave it
     result = request_realtime(0)
     assert result == Scheduling("SCHED_OTHER", 0)
-    assert kernel.policy[101] == os.SCHED_OTHER
+    assert kernel.policy[101] == kernel.policy[102] == os.SCHED_OTHER
+    assert kernel.priority[101] == kernel.priority[102] == 0
     assert result.describe() == "SCHED_OTHER"
 
 
@@ -103,6 +107,7 @@ def test_without_the_calls_the_platform_is_named(
     monkeypatch.delattr(os, "sched_getscheduler")
     result = request_realtime(50)
     assert result == Scheduling("unsupported", 0, 50, "is not supported on this OS")
+    assert request_realtime(0) == Scheduling("unsupported", 0)
     assert realtime.current_scheduling() == Scheduling("unsupported", 0)
 
 
@@ -128,7 +133,7 @@ def test_enter_realtime_logs_the_grant_and_warns_of_a_refusal(
     (record,) = caplog.records
     assert record.levelname == "WARNING"
     assert "priority 70 was refused" in record.getMessage()
-    assert "rt_priority = 0 asks for nothing" in record.getMessage()
+    assert "rt_priority = 0 runs under the ordinary scheduler" in record.getMessage()
 
     caplog.clear()
     with caplog.at_level("INFO", logger="protocol.process.realtime"):
