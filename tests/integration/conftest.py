@@ -5,7 +5,7 @@ from collections.abc import Iterator
 import pytest
 
 from tests.support.processes import EmulatorProcess
-from tests.support.realtime import realtime_test_thread
+from tests.support.realtime import realtime_harness
 
 
 @pytest.fixture
@@ -16,15 +16,7 @@ def emulator() -> Iterator[EmulatorProcess]:
         assert emu.stop() == 0, emu.log_text()
 
 
-@pytest.fixture(autouse=True)
-def _realtime_harness(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Every test here runs as a real-time client would (tests/support/realtime.py).
-
-    ``@pytest.mark.ordinary_scheduling`` opts out: the test and what it starts
-    run under the scheduler it found.
-    """
-    if request.node.get_closest_marker("ordinary_scheduling"):
-        yield
-        return
-    with realtime_test_thread():
-        yield
+# Every test here runs as a real-time client would (tests/support/realtime.py).
+_realtime_harness = pytest.fixture(autouse=True, name="realtime_harness")(
+    realtime_harness
+)

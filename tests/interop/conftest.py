@@ -16,7 +16,7 @@ import pytest
 
 from tests.interop.ur_clients import Clients
 from tests.support.processes import EmulatorProcess, next_loopback_host
-from tests.support.realtime import realtime_test_thread
+from tests.support.realtime import realtime_harness
 
 START_ATTEMPTS = 5
 """Hosts tried when a 127.0.0.x address is taken (another pytest run uses it)."""
@@ -69,15 +69,7 @@ def clients(emulator: EmulatorProcess) -> Iterator[Clients]:
     registry.close_all()
 
 
-@pytest.fixture(autouse=True)
-def _realtime_harness(request: pytest.FixtureRequest) -> Iterator[None]:
-    """Every test here runs as a real-time client would (tests/support/realtime.py).
-
-    ``@pytest.mark.ordinary_scheduling`` opts out: the test and what it starts
-    run under the scheduler it found.
-    """
-    if request.node.get_closest_marker("ordinary_scheduling"):
-        yield
-        return
-    with realtime_test_thread():
-        yield
+# Every test here runs as a real-time client would (tests/support/realtime.py).
+_realtime_harness = pytest.fixture(autouse=True, name="realtime_harness")(
+    realtime_harness
+)

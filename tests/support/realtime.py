@@ -19,9 +19,11 @@ import os
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import pytest
+
 from protocol.process.realtime import request_realtime
 
-__all__ = ["TEST_PRIORITY", "realtime_test_thread"]
+__all__ = ["TEST_PRIORITY", "realtime_harness", "realtime_test_thread"]
 
 TEST_PRIORITY = 50
 """SCHED_FIFO priority of the test process: under every swerve process's."""
@@ -45,3 +47,16 @@ def realtime_test_thread(priority: int = TEST_PRIORITY) -> Iterator[bool]:
                 os.sched_setscheduler(int(tid), policy, param)
             except (ProcessLookupError, PermissionError):
                 continue
+
+
+def realtime_harness(request: pytest.FixtureRequest) -> Iterator[None]:
+    """The autouse fixture of the integration and interop conftests.
+
+    ``@pytest.mark.ordinary_scheduling`` opts a test out: it and what it
+    starts run under the scheduler they found.
+    """
+    if request.node.get_closest_marker("ordinary_scheduling"):
+        yield
+        return
+    with realtime_test_thread():
+        yield
