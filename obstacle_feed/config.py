@@ -65,8 +65,11 @@ class FeedConfig:
             peers notice a frozen feed.
         spin_us: Busy-wait before each deadline [µs]; 0 only sleeps.
         rt_priority: ``SCHED_FIFO`` priority of the whole process, 1-99
-            (:mod:`protocol.process.realtime`); 0 is the ordinary scheduler. Under
-            the controller's: a late scene costs less than a late command.
+            (:mod:`protocol.process.realtime`); 0, the default, is the ordinary
+            scheduler: a scene is stale only after ``stale_after_s`` (100 ms),
+            fifty times the loop's deadline, and under ``SCHED_FIFO`` the
+            feed's zenoh session once hung on close (docs/configuration.md,
+            "Real-time scheduling"). Below the controller's if set.
         status_interval_s: Period of the status log line [s]; 0 disables it.
         allow_remote: Permit listen endpoints that are not loopback (other
             machines may then publish or subscribe: use the access-controlled
@@ -85,7 +88,7 @@ class FeedConfig:
     lowlatency: bool = False
     lease_s: float = 1.0
     spin_us: int = 0
-    rt_priority: int = 60
+    rt_priority: int = 0
     status_interval_s: float = 10.0
     allow_remote: bool = False
 

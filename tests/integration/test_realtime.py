@@ -57,8 +57,9 @@ def test_each_process_runs_at_its_own_real_time_priority(tmp_path: Path) -> None
     }
     assert granted["controller"]["policy"] == "SCHED_FIFO"
     assert granted["controller"]["priority"] == 70
-    feed_log = (tmp_path / "feed.log").read_text()
-    assert "scheduling: SCHED_FIFO priority 60" in feed_log
+    # The feed keeps the ordinary scheduler (its default rt_priority is 0) and
+    # does not inherit the launcher's: it says nothing of scheduling.
+    assert "scheduling:" not in (tmp_path / "feed.log").read_text()
 
 
 def test_zero_leaves_every_process_under_the_ordinary_scheduler(

@@ -8,7 +8,7 @@ thread misses its deadlines and the test would measure the hog, not swerve.
 
 :func:`realtime_test_thread` puts the test's thread under ``SCHED_FIFO`` at
 :data:`TEST_PRIORITY`, below the processes under test (emulator 80, controller
-70, feed 60: their ``rt_priority`` defaults), so the harness never preempts
+70: their ``rt_priority`` defaults), so the harness never preempts
 them. Threads and processes it starts inherit the policy; the processes then
 set their own. Where the kernel refuses, the test runs as it is.
 """
