@@ -233,6 +233,9 @@ def test_rate_at_the_subscriber(
         str(rate_hz),
         "--duration",
         "0",
+        # A 500 Hz feed is a real-time duty, as the loop is: give it a priority
+        # (its default, the ordinary scheduler, is for the usual 100 Hz).
+        *(("--set", "rt_priority=60") if rate_hz > 100 else ()),
     )
     received = Received()
     subscriber = session.declare_subscriber(scene_key(), received)
