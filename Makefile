@@ -11,8 +11,11 @@ ARGS   ?=
 RUN_STAMP := $(VENV)/.run-stamp
 DEV_STAMP := $(VENV)/.dev-stamp
 PIP := $(BIN)/python -m pip --disable-pip-version-check
-LOCK_INSTALL := $(PIP) install --quiet --require-hashes --no-deps
-UV_COMPILE := $(BIN)/uv pip compile --quiet --generate-hashes --universal \
+# pip installs only uv (hash-pinned in bootstrap.lock); uv installs the locks,
+# hash-checked, in seconds where pip took a minute.
+UV := $(BIN)/uv
+LOCK_INSTALL := $(UV) pip install --quiet --python $(BIN)/python --require-hashes --no-deps
+UV_COMPILE := $(UV) pip compile --quiet --generate-hashes --universal \
 	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
 STRESS_ARGS ?= tests/integration tests/interop
 
@@ -42,11 +45,12 @@ help:
 	@echo "make fuzz            coverage-guided fuzzing (atheris), FUZZ_SECONDS=60 per target"
 	@echo "make clean           remove .venv and caches"
 
-$(RUN_STAMP): requirements/runtime.lock pyproject.toml
+$(RUN_STAMP): requirements/bootstrap.lock requirements/runtime.lock pyproject.toml
 	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "swerve needs Python >= 3.11, found " + sys.version'
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(PIP) install --quiet --require-hashes --no-deps -r requirements/bootstrap.lock
 	$(LOCK_INSTALL) -r requirements/runtime.lock
-	$(PIP) install --quiet --no-deps --no-build-isolation -e .
+	$(UV) pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation -e .
 	$(PIP) check
 	touch $(RUN_STAMP)
 
@@ -68,12 +72,15 @@ typecheck: $(DEV_STAMP)
 imports: $(DEV_STAMP)
 	$(BIN)/lint-imports
 
-# Unit tests are CPU-bound and independent: one xdist worker per core. They
-# alone carry protocol's branch-coverage gate (h11's rule: the codec is proven
-# by its own tests, not by processes that happen to exercise it).
+# Unit tests are CPU-bound and independent: one xdist worker per core, work
+# stealing to even out the long property tests. protocol's branch-coverage gate
+# is carried by protocol's own unit tests alone (h11's rule: the codec is proven
+# by its own tests, not by code that happens to exercise it); tracing the rest
+# too would add half again to their time for nothing the gate counts.
 JOBS ?= auto
 unit: $(DEV_STAMP)
-	$(BIN)/python -m pytest -n $(JOBS) --cov --cov-report=term --cov-fail-under=95 tests/unit $(ARGS)
+	$(BIN)/python -m pytest -n $(JOBS) --dist worksteal tests/unit --ignore=tests/unit/protocol $(ARGS)
+	$(BIN)/python -m pytest -n $(JOBS) --dist worksteal --cov --cov-report=term --cov-fail-under=95 tests/unit/protocol $(ARGS)
 
 # Integration and interop tests start real processes on loopback and measure
 # rates and latencies: one at a time, so they do not load each other.
@@ -104,6 +111,7 @@ lock: $(DEV_STAMP)
 	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in --extra dev -o requirements/dev.lock
 	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in -c requirements/dev.lock -o requirements/runtime.lock
 	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in --extra dev --extra fuzz -c requirements/dev.lock -o requirements/fuzz.lock
+	$(UV_COMPILE) requirements/bootstrap.in -c requirements/dev.lock -o requirements/bootstrap.lock
 
 bench: $(DEV_STAMP)
 	$(BIN)/python tests/bench/bench_controller.py $(ARGS)

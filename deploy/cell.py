@@ -65,7 +65,10 @@ __all__ = ["CellOptions", "main", "run_cell"]
 
 log = logging.getLogger(__name__)
 
-START_LEAD_S: Final = 8.0
+START_LEAD_S: Final = 6.0
+"""Launch to scenario start [s]. The five processes import on two cores at
+once: the controllers were ready 3.3 s after launch on the 2-core VM
+(2026-12-20, ``python -m deploy.cell``, their ``ready:`` log lines)."""
 ORDINARY_SCHEDULING: Final = ("--set", "rt_priority=0")
 """Every process of a cell runs under the ordinary scheduler, unless its
 ``--*-set rt_priority=N`` says otherwise. Five processes at 500 Hz on one small

@@ -42,8 +42,10 @@ __all__ = ["RunOptions", "RunProcesses", "emulator_command", "launch"]
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S: Final = 30.0
-START_MARGIN_S: Final = 0.5
-"""Between the last process being ready and the scenario start [s]."""
+START_LEAD_S: Final = 3.0
+"""Launch to scenario start [s]. The three processes were ready 1.1-1.5 s after
+launch on the 2-core VM (2026-12-20, ``python -m deploy``, their ``ready:``
+log lines); one later than the start is logged as a warning."""
 _ADDRESS: Final = re.compile(r"(?P<host>[\d.]+):(?P<port>\d+) \((?P<name>\w+)\)")
 
 
@@ -300,9 +302,8 @@ def launch(
     processes: list[_Process] = []
     summary: dict[str, Any] = {}
     try:
-        # The start instant must be known before the emulator and feed start;
-        # choose it after a trial start of nothing: processes import in ~1 s.
-        start_at_ns = time.time_ns() + int(4e9)
+        # The start instant must be known before the emulator and feed start.
+        start_at_ns = time.time_ns() + int(START_LEAD_S * 1e9)
         emulator_args = emulator_command(
             host=host,
             scenario=scenario_arg,

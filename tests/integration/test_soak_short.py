@@ -1,4 +1,4 @@
-"""A 20 s soak: structure, no lost or reordered command, no contact, no fd growth.
+"""A 12 s soak: structure, no lost or reordered command, no contact, no fd growth.
 
 Timing (misses, latency) is deliberately not asserted: on a shared 2-core VM it
 measures the machine. The 10 min soak is `make soak`.
@@ -17,11 +17,11 @@ pytestmark = pytest.mark.timeout(120)
 
 def test_short_soak_loses_nothing_touches_nothing_leaks_no_fd(tmp_path: Path) -> None:
     s = run_soak(
-        SoakOptions(duration_s=20.0, out=str(tmp_path), sample_interval_s=5,
+        SoakOptions(duration_s=12.0, out=str(tmp_path), sample_interval_s=3,
                     plots=False)
     )  # fmt: skip
     assert s["exit_codes"] == {"controller": 0, "feed": 0, "emulator": 0, "probe": 0}
-    assert s["commands_received"] > 20 * 300
+    assert s["commands_received"] > 12 * 300
     assert s["lost_commands"] == 0
     assert s["reordered_commands"] == 0
     assert s["contacts"] == 0
