@@ -14,6 +14,10 @@ References:
       J. Robotic Systems 5(6):527-552, 1988, doi:10.1002/rob.4620050603: the
       damping schedule ``lambda(sigma_min)`` the paper describes but does not
       write out.
+    * S. L. Chiu, "Task compatibility of manipulator postures", Int. J.
+      Robotics Research 7(5):13-21, 1988: the velocity transmission ratio
+      along a direction ``u``, ``(u^T (J J^T)^-1 u)^(-1/2)``, our push gain
+      ``alpha``.
     * B. Siciliano, L. Sciavicco, L. Villani, G. Oriolo, *Robotics:
       Modelling, Planning and Control*, Springer 2009, §3.7.3: the
       orientation error ``e_o = 1/2 (n x n_d + s x s_d + a x a_d)`` of eq. 8
@@ -51,6 +55,29 @@ Implemented equations (code names in brackets):
   between ``(v_inf, r_inf)`` and ``(v_sup, r_sup)``, clamped outside
   [:func:`influence_radius`]; joint speed saturation at ``theta_dot_max`` on
   every joint [:func:`saturate`].
+
+Extension (ours): push-gain damping of the repulsion term
+[:func:`repulsion_solve`, ``push_damping``, ``push_epsilon``]. Eq. 2's
+``lambda`` looks at ``sigma_min(J_M)`` with ``epsilon = lambda_max = 1e-3``
+(Table 1), and the DLS gain ``sigma / (sigma^2 + lambda^2)`` of a singular
+direction peaks at ``1 / (2 lambda) = 500`` rad/s per m/s at ``sigma =
+lambda``. For the task term that is harmless (its right-hand side ``x_dot + K
+e`` is small), but the repulsion asks ``a_v v_rep`` of up to 2 m/s of a point
+that may barely be able to move along ``d_hat_o``: an elbow approached along
+its own joint axis moves along it at 3.4e-4 m/rad (scenario
+``elbow_axis_approach``), so ``a_v = 0.02`` already asks 11 rad/s of the base,
+the saturation scales the whole command (the task term too) onto pi rad/s, and
+the arm whirls without moving the elbow away. The repulsion term is therefore
+damped by how well the critical point can move *along the push*: with the
+velocity transmission ratio ``alpha`` of ``J_M`` along ``[d_hat_o; 0]``
+(Chiu 1988), ``lambda^2 = lambda_p^2 + max(0, push_epsilon^2 - alpha^2)``,
+the Maciejewski-Klein / Chiaverini schedule with ``alpha`` for ``sigma_min``.
+Where ``alpha >= push_epsilon`` (PUSHDEFAULT m/rad by default) the term is
+the paper's to the bit; the term is bounded by ``(sqrt(5) / 2) a_v v_rep /
+push_epsilon`` for any ``J_M``, and what it asks along a direction the point
+can barely move in vanishes with that direction's gain. ``push_damping =
+false`` restores eq. 2 exactly. The task term ``J* (x_dot + K e)`` keeps the
+paper's damping.
 
 Deviations:
     * **Error sign (eq. 8).** The paper writes ``e_p = P - P_d``; with
@@ -166,6 +193,10 @@ class ClikRepulsiveParams:
             gives no activation function), ``0 <= d_full < r_inf``.
         use_surface_distance: Compare ``r`` with the surface clearance ``d``
             (true) or, as the paper, with the centre-to-axis ``d_o`` (false).
+        push_damping: Damp the repulsion term by its push gain (ours; see
+            :func:`repulsion_solve`); false: eq. 2 as the paper has it.
+        push_epsilon: Push gain ``alpha`` [m/rad] below which the repulsion
+            term is damped, and its largest extra damping (ours), > 0.
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
@@ -181,6 +212,8 @@ class ClikRepulsiveParams:
     theta_dot_max: float = math.pi
     d_full: float = 0.05
     use_surface_distance: bool = True
+    push_damping: bool = True
+    push_epsilon: float = 0.1
 
     def __post_init__(self) -> None:
         """Validate the values (the loader has checked their types).
@@ -189,7 +222,7 @@ class ClikRepulsiveParams:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
-        positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup")
+        positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup", "push_epsilon")
         non_negative = ("v_rep", "k_ep", "k_er", "lambda_max", "v_inf", "d_full")
         for name in positive:
             if not getattr(self, name) > 0.0:
@@ -261,16 +294,29 @@ def dls_solve(
     Returns:
         ``J* b`` (n,) and the ``lambda`` used.
     """
-    rows, cols = a.shape
-    if rows == _POINT_ROWS and cols >= _POINT_ROWS:
-        return _dls_solve3(a, b, epsilon, lambda_max)
-    return _dls_solve_lapack(a, b, epsilon, lambda_max)
+    y, lam = _gram_solve(a, b, epsilon, lambda_max)
+    solution: Vector = a.T @ y
+    return solution, lam
 
 
-def _dls_solve_lapack(
+def _gram_solve(
     a: Matrix, b: Vector, epsilon: float, lambda_max: float
 ) -> tuple[Vector, float]:
-    """:func:`dls_solve` through LAPACK (``eigvalsh``, ``solve``), any shape."""
+    """``y = (J J^T + lambda^2 I)^-1 b`` of eq. 2, so that ``J* b = J^T y``.
+
+    Returns ``y`` (k,) and ``lambda``; with ``lambda_max = 0`` and a
+    rank-deficient ``J``, ``y = (J J^T)^+ b`` (then ``J^T y = J^+ b``).
+    """
+    rows, cols = a.shape
+    if rows == _POINT_ROWS and cols >= _POINT_ROWS:
+        return _gram_solve3(a, b, epsilon, lambda_max)
+    return _gram_solve_lapack(a, b, epsilon, lambda_max)
+
+
+def _gram_solve_lapack(
+    a: Matrix, b: Vector, epsilon: float, lambda_max: float
+) -> tuple[Vector, float]:
+    """:func:`_gram_solve` through LAPACK (``eigvalsh``, ``solve``), any shape."""
     rows, cols = a.shape
     gram = a @ a.T
     sigma_min2 = float(np.linalg.eigvalsh(gram)[0]) if rows <= cols else 0.0
@@ -278,17 +324,19 @@ def _dls_solve_lapack(
     if lam > 0.0:
         gram[np.diag_indices(rows)] += lam * lam
     elif sigma_min2 < epsilon * epsilon:
-        # lambda_max = 0 and J rank-deficient: the Moore-Penrose limit.
-        pinv: Vector = np.linalg.pinv(a) @ b
+        # lambda_max = 0 and J rank-deficient: the Moore-Penrose limit,
+        # J^+ b = J^T (J J^T)^+ b with (J J^T)^+ = (J^+)^T J^+.
+        j_pinv = np.linalg.pinv(a)
+        pinv: Vector = j_pinv.T @ (j_pinv @ b)
         return pinv, 0.0
-    solution: Vector = a.T @ np.linalg.solve(gram, b)
-    return solution, lam
+    y: Vector = np.linalg.solve(gram, b)
+    return y, lam
 
 
-def _dls_solve3(
+def _gram_solve3(
     a: Matrix, b: Vector, epsilon: float, lambda_max: float
 ) -> tuple[Vector, float]:
-    r""":func:`dls_solve` for a (3, n) ``J_0p`` (Mode I), with scalar algebra.
+    r""":func:`_gram_solve` for a (3, n) ``J_0p`` (Mode I), with scalar algebra.
 
     The smallest eigenvalue of the symmetric 3x3 Gram matrix ``G = J J^T``
     comes from the closed form (O. K. Smith, "Eigenvalues of a symmetric 3 x 3
@@ -323,7 +371,7 @@ def _dls_solve3(
         # Near (or below) the damping threshold, and ill-conditioned: the
         # closed form loses accuracy for (near-)repeated eigenvalues (acos
         # near +/-1) and the adjugate for rank <= 1; LAPACK decides there.
-        return _dls_solve_lapack(a, b, epsilon, lambda_max)
+        return _gram_solve_lapack(a, b, epsilon, lambda_max)
     lam = 0.0
     # Here sigma_min >= 2 epsilon (lambda = 0) and cond(G) <= 1 / _MIN_RATIO.
     # Adjugate of the symmetric matrix, then y = adj(G) b / det(G).
@@ -342,8 +390,78 @@ def _dls_solve3(
             (c02 * b0 + c12 * b1 + c22 * b2) / det,
         ]
     )
-    solution: Vector = a.T @ y
-    return solution, lam
+    return y, lam
+
+
+def repulsion_solve(
+    j_m: Matrix, normal: Vector, speed: float, params: ClikRepulsiveParams
+) -> tuple[Vector, float, float]:
+    r"""The repulsion term ``J_M* [speed d_hat_o; 0]``, push-gain damped (ours).
+
+    ``J_M`` is ``J_I``, ``J_II`` or ``J_III`` (k x n; eqs. 7, 10, 12),
+    ``n~ = [d_hat_o; 0_(k-3)]`` and ``b = speed n~``. First eq. 2 as the
+    paper has it, ``y_0 = (J_M J_M^T + lambda_p^2 I)^-1 n~`` with
+    ``lambda_p`` from ``sigma_min(J_M)`` (``epsilon``, ``lambda_max``); then
+    the push gain
+
+        ``alpha = (n~^T y_0)^(-1/2)``  [m/rad],
+
+    the velocity transmission ratio along ``n~`` (S. L. Chiu, "Task
+    compatibility of manipulator postures", Int. J. Robotics Research 7(5),
+    1988): the speed of the critical point along ``d_hat_o`` per unit joint
+    speed norm while the mode's other rows hold (the point does not move
+    sideways; in II/III the TCP does not turn about the constrained axes).
+    ``alpha -> 0`` as ``J_M`` loses rank *in the push direction*, whatever
+    ``sigma_min`` says, and ``alpha >= lambda_p``. With ``push_damping`` the
+    damping grows as ``alpha`` falls below ``push_epsilon``: the schedule of
+    Maciejewski & Klein (1988) and Chiaverini (1997) with ``alpha`` in
+    place of ``sigma_min`` and ``lambda_max = push_epsilon``,
+
+        ``lambda^2 = lambda_p^2 + max(0, push_epsilon^2 - alpha^2)``,
+
+    and eq. 2 is solved again with that ``lambda``. Where ``alpha >=
+    push_epsilon`` the result is the paper's. Bounds, for any ``J_M``: eq. 2
+    at ``lambda_p`` gives ``|J* b| <= |b| / alpha`` (``G (G + lambda_p^2
+    I)^-2 <= (G + lambda_p^2 I)^-1``), more damping shrinks every singular
+    component, and ``|J* b| <= |b| / (2 lambda)``; the minimum of the two
+    peaks at ``alpha = 2 push_epsilon / sqrt(5)``, so
+
+        ``|qd_o| <= (sqrt(5) / 2) speed / push_epsilon``,
+
+    against ``speed / (2 lambda_max)`` = 500 rad/s per m/s for the paper's
+    eq. 2 alone. And joint motion along a singular direction in which the
+    point moves at ``sigma`` m/rad is at most ``sigma / (sigma^2 +
+    lambda^2)`` per m/s of push component: with the push mostly in such a
+    direction (``alpha`` small, ``lambda`` near ``push_epsilon``), that is
+    ``~ sigma / push_epsilon^2``, which vanishes with ``sigma``, where the
+    paper's damping gives ``sigma / (sigma^2 + lambda_max^2)``, largest
+    (500 rad/s per m/s) at ``sigma = lambda_max``.
+
+    Args:
+        j_m: The mode's Jacobian ``J_M``, shape (k, n), ``k`` in {3, 5, 6}.
+        normal: Push direction ``d_hat_o``, unit, base frame, shape (3,).
+        speed: Repulsive speed ``a_v v_rep`` [m/s], >= 0.
+        params: Supplies ``epsilon``, ``lambda_max``, ``push_damping`` and
+            ``push_epsilon``.
+
+    Returns:
+        ``qd_o`` [rad/s] (n,), the ``lambda`` used and ``alpha`` [m/rad]
+        (``inf`` if ``n~`` has no component in the range of ``J_M``: then
+        ``qd_o = 0``).
+    """
+    n_tilde = np.zeros(j_m.shape[0])
+    n_tilde[:3] = normal
+    y, lam = _gram_solve(j_m, n_tilde, params.epsilon, params.lambda_max)
+    gain2 = float(n_tilde @ y)
+    alpha = 1.0 / math.sqrt(gain2) if gain2 > 0.0 else math.inf
+    eps = params.push_epsilon
+    if params.push_damping and alpha < eps:
+        lam = math.sqrt(lam * lam + (eps - alpha) * (eps + alpha))
+        gram = j_m @ j_m.T
+        gram[np.diag_indices(gram.shape[0])] += lam * lam
+        y = np.linalg.solve(gram, n_tilde)
+    qd_o: Vector = j_m.T @ (speed * y)
+    return qd_o, lam, alpha
 
 
 def task_error(p: Vector, r: Matrix, p_d: Vector, r_d: Matrix) -> Vector:
@@ -518,9 +636,10 @@ class ClikRepulsive:
                 e=e,
             )
         pair = scene[index]
-        x_dot_o = (a_v * p.v_rep) * pair.normal  # a_v v_rep d_hat_o
-        j_m, rhs = self._mode_system(kin.J, pair.J_p, x_dot_o)
-        qd_o, _ = dls_solve(j_m, rhs, p.epsilon, p.lambda_max)
+        # x_dot_o = a_v v_rep d_hat_o (eq. 7), damped by its push gain.
+        qd_o, _, _ = repulsion_solve(
+            self._mode_jacobian(kin.J, pair.J_p), pair.normal, a_v * p.v_rep, p
+        )
         qd, scale = saturate(qd_clik + qd_o, limit)
         return StepResult(
             qd=qd,
@@ -535,21 +654,15 @@ class ClikRepulsive:
             e=e,
         )
 
-    def _mode_system(
-        self, jac: Matrix, j_0p: Matrix, x_dot_o: Vector
-    ) -> tuple[Matrix, Vector]:
-        """``J_M`` and ``[x_dot_o; 0]`` of eq. 7 (I), 9-10 (II) or 11-12 (III)."""
+    def _mode_jacobian(self, jac: Matrix, j_0p: Matrix) -> Matrix:
+        """``J_M`` of eq. 7 (I), 10 (II) or 12 (III), for ``[x_dot_o; 0]``."""
         mode = self.params.mode
         if mode is Mode.SIX_DOF:
-            return j_0p, x_dot_o  # J_I = J_0p (eq. 7)
+            return j_0p  # J_I = J_0p (eq. 7)
         if mode is Mode.SCHOENFLIES:
             # J_II = [J_0p; J_r4; J_r5], rows 3-4 of J = omega_x, omega_y (eq. 10)
-            rhs = np.zeros(5)
-            rhs[:3] = x_dot_o
-            return np.vstack([j_0p, jac[3:_SECOND_ROW]]), rhs
-        rhs = np.zeros(6)  # J_III = [J_0p; J_r] (eq. 12)
-        rhs[:3] = x_dot_o
-        return np.vstack([j_0p, jac[3:]]), rhs
+            return np.vstack([j_0p, jac[3:_SECOND_ROW]])
+        return np.vstack([j_0p, jac[3:]])  # J_III = [J_0p; J_r] (eq. 12)
 
     def _critical(
         self, scene: Sequence[DistancePair]

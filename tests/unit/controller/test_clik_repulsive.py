@@ -26,11 +26,13 @@ from controller.strategies.clik_repulsive import (
     damping_factor,
     dls_solve,
     influence_radius,
+    repulsion_solve,
     saturate,
     task_error,
 )
 from protocol.process.config import ConfigError
 from protocol.world.robots import UR5E
+from protocol.world.scenario_file import load_scenario
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
@@ -101,6 +103,8 @@ def test_table_overrides_the_defaults_by_the_one_rule() -> None:
         ({"v_rep": math.nan}, "v_rep"),
         ({"use_surface_distance": "maybe"}, "use_surface_distance"),
         ({"use_surface_distance": 1}, "use_surface_distance"),
+        ({"push_epsilon": 0.0}, "push_epsilon"),
+        ({"push_damping": "yes"}, "push_damping"),
     ],
 )
 def test_a_bad_table_names_the_key_at_fault(table: dict[str, object], key: str) -> None:
@@ -183,6 +187,78 @@ def test_dls_stays_bounded_at_singular_configurations() -> None:
         assert np.all(np.isfinite(result.qd))
         assert np.max(np.abs(result.qd)) <= math.pi * (1 + 1e-12)
         assert result.damping == pytest.approx(1e-3)
+
+
+# ------------------------------------------------------------ push-gain damping
+def _repulsion_reference(
+    j_m: Array, normal: Array, speed: float, push_epsilon: float
+) -> tuple[Array, float]:
+    """The push-gain damped repulsion term through the SVD (Table 1 eq. 2)."""
+    u, s, vt = np.linalg.svd(j_m, full_matrices=False)
+    lam_p2 = 0.0 if s[-1] >= 1e-3 else 1e-6 * (1 - (s[-1] / 1e-3) ** 2)
+    n_tilde = np.zeros(j_m.shape[0])
+    n_tilde[:3] = normal
+    c = u.T @ n_tilde
+    alpha = 1.0 / math.sqrt(float(np.sum(c * c / (s * s + lam_p2))))
+    lam2 = lam_p2 + max(0.0, push_epsilon**2 - alpha**2)
+    return vt.T @ (speed * s / (s * s + lam2) * c), alpha
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from([3, 5, 6]),
+    arrays(np.float64, (6, 6), elements=st.floats(-1, 1)),
+    arrays(np.float64, (3,), elements=st.floats(-1, 1)),
+    st.sampled_from(list(itertools.product([1.0, 0.1, 1e-2, 1e-4], [0, 1, 2]))),
+    st.floats(0.0, 2.0),
+)
+def test_repulsion_term_matches_the_svd_reference_and_its_bound(
+    rows: int,
+    matrix: Array,
+    direction: Array,
+    shape: tuple[float, int],
+    speed: float,
+) -> None:
+    scale, deficiency = shape
+    a = matrix[:rows].copy()
+    a[:3] *= scale  # a point that moves little: small push gains
+    for i in range(deficiency):
+        a[i + 1] = a[0] * (i + 2)  # repeated rows: rank deficient
+    norm = float(np.linalg.norm(direction))
+    if norm < 1e-3:
+        return
+    normal = direction / norm
+    qd, lam, alpha = repulsion_solve(a, normal, speed, PARAMS)
+    expected, expected_alpha = _repulsion_reference(
+        a, normal, speed, PARAMS.push_epsilon
+    )
+    assert alpha == pytest.approx(expected_alpha, rel=1e-6)
+    np.testing.assert_allclose(qd, expected, atol=1e-7 * max(1.0, speed / alpha))
+    # |qd_o| <= (sqrt(5) / 2) speed / push_epsilon, whatever J_M.
+    assert np.linalg.norm(qd) <= math.sqrt(5) / 2 * speed / PARAMS.push_epsilon * (
+        1 + 1e-9
+    )
+    if alpha >= PARAMS.push_epsilon:  # a well-served push: eq. 2 as the paper has it
+        n_tilde = np.zeros(rows)
+        n_tilde[:3] = normal
+        paper, lam_p = dls_solve(a, speed * n_tilde, 1e-3, 1e-3)
+        np.testing.assert_allclose(qd, paper, rtol=1e-12, atol=1e-12 * speed / alpha)
+        assert lam == lam_p
+
+
+def test_push_damping_off_is_eq_2() -> None:
+    kin = _state(HOME + np.array([0.0, 0.1, -0.2, 0.1, 0.3, 0.0]))
+    j_0p = kin.J[:3] * 1e-3  # a point that can barely move: damped if on
+    normal = np.array([0.0, 0.6, 0.8])
+    paper = ClikRepulsiveParams(push_damping=False)
+    qd, lam, alpha = repulsion_solve(j_0p, normal, 1.5, paper)
+    expected, expected_lam = dls_solve(j_0p, 1.5 * normal, 1e-3, 1e-3)
+    np.testing.assert_allclose(qd, expected, rtol=1e-12)
+    assert lam == expected_lam
+    assert alpha < 1e-2
+    damped, damped_lam, _ = repulsion_solve(j_0p, normal, 1.5, PARAMS)
+    assert damped_lam > 0.95 * PARAMS.push_epsilon
+    assert np.linalg.norm(damped) < 1e-2 * np.linalg.norm(expected)
 
 
 # ------------------------------------------------------------ eq. 8
@@ -476,3 +552,67 @@ def test_control_step_composes_model_scene_and_strategy() -> None:
     expected = ClikRepulsive().step(kin, reference, compute_scene(MODEL, obstacles), DT)
     np.testing.assert_allclose(result.qd, expected.qd, atol=1e-12)
     assert step.last_scene is not None and len(step.last_scene) == len(UR5E.capsules)
+
+
+# ------------------------------------------------------------ elbow axis approach
+AXIS = load_scenario("elbow_axis_approach")
+AXIS_Q0 = np.array(AXIS.q0)
+AXIS_SAMPLES = np.arange(0.0, AXIS.duration_s, 0.02)
+
+
+def _axis_rollout(params: ClikRepulsiveParams) -> tuple[SimulationResult, float]:
+    """The shipped elbow axis approach, ideal loop: record, min true clearance."""
+    MODEL.update(AXIS_Q0)
+    p0, r0 = MODEL.tcp_position().copy(), MODEL.tcp_rotation().copy()
+    result = simulate(
+        ClikRepulsive(params),
+        MODEL,
+        AXIS_Q0,
+        hold(p0, r0),
+        AXIS.obstacles_at,
+        duration_s=AXIS.duration_s,
+    )
+    clearance = min(
+        ground_truth_clearance(q, AXIS.obstacles_at(t))
+        for t, q in zip(result.t[::10], result.q[::10], strict=True)
+    )
+    return result, clearance
+
+
+def _tcp_path(result: SimulationResult) -> float:
+    return float(np.linalg.norm(np.diff(result.p_tcp, axis=0), axis=1).sum())
+
+
+def test_elbow_axis_approach_is_a_push_the_elbow_cannot_follow() -> None:
+    # Held still, the arm is overlapped by 30 mm. At the first activation the
+    # elbow is critical and moves along the push at ~3.4e-4 m/rad (the 0.3 mm
+    # offset of its axis from the base axis): eq. 2 with the paper's damping
+    # asks the base for more than 20 times its limit at a_v ~ 0.26, and the
+    # saturation scales the task term down with it; the push-gain damping
+    # asks almost nothing.
+    still = min(
+        ground_truth_clearance(AXIS_Q0, AXIS.obstacles_at(t)) for t in AXIS_SAMPLES
+    )
+    assert still == pytest.approx(-0.030, abs=1e-4)
+    kin = _state(AXIS_Q0)
+    reference = task_reference(kin.p, np.zeros(3), kin.R)
+    scene = compute_scene(MODEL, AXIS.obstacles_at(2.0))
+    paper = ClikRepulsive(ClikRepulsiveParams(push_damping=False))
+    whirl = paper.step(kin, reference, scene, DT)
+    assert whirl.critical_capsule == "elbow"
+    assert 0.0 < whirl.a_v < 0.3
+    pair = next(p for p in scene if p.capsule == "elbow")
+    sigma = np.linalg.svd(pair.J_p, compute_uv=False)
+    assert sigma[1] == pytest.approx(3.4e-4, rel=0.01)  # J_0p: rank 2 and ~1
+    assert sigma[2] < 1e-12
+    _, _, alpha = repulsion_solve(pair.J_p, pair.normal, 1.0, PARAMS)
+    # The push lies in the 3.4e-4 direction; lambda_p = 1e-3 floors alpha.
+    assert alpha == pytest.approx(math.hypot(sigma[1], 1e-3), rel=0.01)
+    assert abs(whirl.qd[0]) == pytest.approx(math.pi)
+    assert whirl.saturation < 0.05
+    damped = ClikRepulsive().step(kin, reference, scene, DT)
+    assert damped.saturation == 1.0
+    # lambda^2 = lambda_p^2 + push_epsilon^2 - alpha^2 = push_epsilon^2 -
+    # sigma^2: the 3.4e-4 direction's gain is sigma / push_epsilon^2.
+    useless = damped.a_v * PARAMS.v_rep * sigma[1] / PARAMS.push_epsilon**2
+    assert np.linalg.norm(damped.qd) == pytest.approx(useless, rel=0.05)

@@ -36,7 +36,13 @@ from robot_emulator.kinematics import (
 )
 
 Array = npt.NDArray[np.float64]
-COMPARISON = ["blocked_path", "elbow_approach", "fast_crossing", "self_collision"]
+COMPARISON = [
+    "blocked_path",
+    "elbow_approach",
+    "elbow_axis_approach",
+    "fast_crossing",
+    "self_collision",
+]
 FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 NAMES = [c.name for c in UR5E.capsules]
 STRUCTURAL_PAIRS = {("base", "upper_arm"), ("wrist_1", "wrist_3")}

@@ -42,7 +42,13 @@ FIXED_CAPSULES = {
     "iiwa7": {"base", "link_1", "shoulder", "link_2", "link_3", "elbow"},
 }
 """Capsules up to the elbow, which no shipped obstacle may reach at q0."""
-COMPARISON_UR5E = ["blocked_path", "elbow_approach", "fast_crossing", "self_collision"]
+COMPARISON_UR5E = [
+    "blocked_path",
+    "elbow_approach",
+    "elbow_axis_approach",
+    "fast_crossing",
+    "self_collision",
+]
 # Reach the elbow (or block the path) on purpose: checked in test_iiwa_scenarios.py,
 # not by this file's keep-clear tests.
 COMPARISON_IIWA7 = ["iiwa_blocked_path", "iiwa_elbow_approach", "iiwa_fast_crossing"]
