@@ -72,7 +72,7 @@ damped by how well the critical point can move *along the push*: with the
 velocity transmission ratio ``alpha`` of ``J_M`` along ``[d_hat_o; 0]``
 (Chiu 1988), ``lambda^2 = lambda_p^2 + max(0, push_epsilon^2 - alpha^2)``,
 the Maciejewski-Klein / Chiaverini schedule with ``alpha`` for ``sigma_min``.
-Where ``alpha >= push_epsilon`` (PUSHDEFAULT m/rad by default) the term is
+Where ``alpha >= push_epsilon`` (0.2 m/rad by default) the term is
 the paper's to the bit; the term is bounded by ``(sqrt(5) / 2) a_v v_rep /
 push_epsilon`` for any ``J_M``, and what it asks along a direction the point
 can barely move in vanishes with that direction's gain. ``push_damping =
@@ -213,7 +213,7 @@ class ClikRepulsiveParams:
     d_full: float = 0.05
     use_surface_distance: bool = True
     push_damping: bool = True
-    push_epsilon: float = 0.1
+    push_epsilon: float = 0.2
 
     def __post_init__(self) -> None:
         """Validate the values (the loader has checked their types).
@@ -329,7 +329,7 @@ def _gram_solve_lapack(
         j_pinv = np.linalg.pinv(a)
         pinv: Vector = j_pinv.T @ (j_pinv @ b)
         return pinv, 0.0
-    y: Vector = np.linalg.solve(gram, b)
+    y: Vector = np.linalg.solve(gram, b).astype(np.float64, copy=False)
     return y, lam
 
 
@@ -456,10 +456,17 @@ def repulsion_solve(
     alpha = 1.0 / math.sqrt(gain2) if gain2 > 0.0 else math.inf
     eps = params.push_epsilon
     if params.push_damping and alpha < eps:
-        lam = math.sqrt(lam * lam + (eps - alpha) * (eps + alpha))
+        lam_a2 = (eps - alpha) * (eps + alpha)
         gram = j_m @ j_m.T
         gram[np.diag_indices(gram.shape[0])] += lam * lam
-        y = np.linalg.solve(gram, n_tilde)
+        # Only the push rows get lambda_a: the mode's rows stay as eq. 2 has
+        # them (exact if lambda_p = 0), i.e. eq. 2 for J~ = J_0p P_c.
+        gram[np.diag_indices(_POINT_ROWS)] += lam_a2
+        lam = math.sqrt(lam * lam + lam_a2)
+        if params.lambda_max > 0.0:
+            y = np.linalg.solve(gram, n_tilde).astype(np.float64, copy=False)
+        else:  # lambda_p = 0: the mode's rows may be rank deficient
+            y = np.linalg.pinv(gram, hermitian=True) @ n_tilde
     qd_o: Vector = j_m.T @ (speed * y)
     return qd_o, lam, alpha
 

@@ -17,7 +17,7 @@ from controller.geometry import compute_pairs, compute_scene
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.simulate import SimulationResult, simulate
-from controller.strategies.base import KinematicState
+from controller.strategies.base import KinematicState, TaskReference
 from controller.strategies.clik_repulsive import (
     ClikRepulsive,
     ClikRepulsiveParams,
@@ -192,16 +192,35 @@ def test_dls_stays_bounded_at_singular_configurations() -> None:
 # ------------------------------------------------------------ push-gain damping
 def _repulsion_reference(
     j_m: Array, normal: Array, speed: float, push_epsilon: float
-) -> tuple[Array, float]:
-    """The push-gain damped repulsion term through the SVD (Table 1 eq. 2)."""
+) -> tuple[Array, float, bool]:
+    """The push-gain damped repulsion term, independent of the module.
+
+    ``alpha`` through the SVD of ``J_M`` (with Table 1's eq. 2 damping). The
+    term: where ``lambda_p = 0``, eq. 2 for the point Jacobian projected into
+    the null space of the mode's rows, ``J~ = J_0p (I - J_c^+ J_c)``, through
+    its SVD (what damping only the push rows amounts to); otherwise the Gram
+    form with ``lambda_p`` on every row and ``lambda_a`` on the push rows.
+
+    Returns:
+        ``qd_o``, ``alpha`` and whether ``lambda_p = 0``.
+    """
     u, s, vt = np.linalg.svd(j_m, full_matrices=False)
     lam_p2 = 0.0 if s[-1] >= 1e-3 else 1e-6 * (1 - (s[-1] / 1e-3) ** 2)
     n_tilde = np.zeros(j_m.shape[0])
     n_tilde[:3] = normal
     c = u.T @ n_tilde
     alpha = 1.0 / math.sqrt(float(np.sum(c * c / (s * s + lam_p2))))
-    lam2 = lam_p2 + max(0.0, push_epsilon**2 - alpha**2)
-    return vt.T @ (speed * s / (s * s + lam2) * c), alpha
+    lam_a2 = max(0.0, push_epsilon**2 - alpha**2)
+    if lam_p2 > 0.0:
+        weights = np.full(j_m.shape[0], lam_p2)
+        weights[:3] += lam_a2
+        gram = j_m @ j_m.T + np.diag(weights)
+        return j_m.T @ np.linalg.inv(gram) @ (speed * n_tilde), alpha, False
+    j_c = j_m[3:]
+    projected = j_m[:3] @ (np.eye(j_m.shape[1]) - np.linalg.pinv(j_c) @ j_c)
+    u, s, vt = np.linalg.svd(projected, full_matrices=False)
+    gain = np.divide(s, s * s + lam_a2, out=np.zeros_like(s), where=s > 0)
+    return vt.T @ (gain * (u.T @ (speed * normal))), alpha, True
 
 
 @settings(max_examples=300, deadline=None)
@@ -229,15 +248,17 @@ def test_repulsion_term_matches_the_svd_reference_and_its_bound(
         return
     normal = direction / norm
     qd, lam, alpha = repulsion_solve(a, normal, speed, PARAMS)
-    expected, expected_alpha = _repulsion_reference(
+    expected, expected_alpha, exact_rows = _repulsion_reference(
         a, normal, speed, PARAMS.push_epsilon
     )
     assert alpha == pytest.approx(expected_alpha, rel=1e-6)
     np.testing.assert_allclose(qd, expected, atol=1e-7 * max(1.0, speed / alpha))
-    # |qd_o| <= (sqrt(5) / 2) speed / push_epsilon, whatever J_M.
-    assert np.linalg.norm(qd) <= math.sqrt(5) / 2 * speed / PARAMS.push_epsilon * (
-        1 + 1e-9
-    )
+    if exact_rows or rows == 3:
+        # |qd_o| <= (sqrt(5) / 2) speed / push_epsilon, whatever J_M.
+        bound = math.sqrt(5) / 2 * speed / PARAMS.push_epsilon
+        assert np.linalg.norm(qd) <= bound * (1 + 1e-9)
+    if exact_rows and rows > 3:
+        np.testing.assert_allclose(a[3:] @ qd, 0.0, atol=1e-9 * max(1.0, speed / alpha))
     if alpha >= PARAMS.push_epsilon:  # a well-served push: eq. 2 as the paper has it
         n_tilde = np.zeros(rows)
         n_tilde[:3] = normal
@@ -616,3 +637,59 @@ def test_elbow_axis_approach_is_a_push_the_elbow_cannot_follow() -> None:
     # sigma^2: the 3.4e-4 direction's gain is sigma / push_epsilon^2.
     useless = damped.a_v * PARAMS.v_rep * sigma[1] / PARAMS.push_epsilon**2
     assert np.linalg.norm(damped.qd) == pytest.approx(useless, rel=0.05)
+
+
+AXIS_QD_BOUND = math.pi / 2
+"""Half the saturation: a command that never saturates. Eq. 2 alone saturates
+the base at pi rad/s here from a_v ~ 0.005 on (11 rad/s asked at a_v 0.02)."""
+AXIS_PATH_BOUND = 0.5
+"""TCP travel [m] allowed on a hold: a push-damped run moves the TCP 0.16-0.22 m
+(the sideways drift that eases the elbow off the sphere), eq. 2 alone 6.3 m."""
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_elbow_axis_approach_does_not_whirl(mode: Mode) -> None:
+    result, clearance = _axis_rollout(ClikRepulsiveParams(mode=mode))
+    still = min(
+        ground_truth_clearance(AXIS_Q0, AXIS.obstacles_at(t)) for t in AXIS_SAMPLES
+    )
+    assert np.abs(result.qd).max() < AXIS_QD_BOUND
+    assert _tcp_path(result) < AXIS_PATH_BOUND
+    # Never worse than holding still (it cannot be avoided at first order).
+    assert clearance >= still - 1e-3
+
+
+def test_elbow_axis_approach_whirls_with_eq_2_alone() -> None:
+    # What the test above guards against: the paper's damping alone.
+    result, _ = _axis_rollout(ClikRepulsiveParams(push_damping=False))
+    assert np.abs(result.qd[:, 0]).max() == pytest.approx(math.pi)
+    assert np.mean(np.abs(result.qd[:, 0]) > 0.99 * math.pi) > 0.2
+    assert _tcp_path(result) > 10 * AXIS_PATH_BOUND
+
+
+@pytest.mark.parametrize("name", ["case2", "case3"])
+def test_the_paper_cases_never_engage_the_push_damping(name: str) -> None:
+    # Mode III has the smallest push gains (0.22-0.23 m/rad at least in these
+    # cases, against push_epsilon = 0.2): the run is the paper's to the bit.
+    scenario = load_scenario(name)
+    q0 = np.array(scenario.q0)
+    MODEL.update(q0)
+    p0, r0 = MODEL.tcp_position().copy(), MODEL.tcp_rotation().copy()
+
+    def reference(t: float) -> TaskReference:
+        position, velocity = scenario.task.reference(t, (p0[0], p0[1], p0[2]))
+        return task_reference(position, velocity, r0)
+
+    runs = [
+        simulate(
+            ClikRepulsive(ClikRepulsiveParams(mode=Mode.FIXED_ORIENTATION, **extra)),
+            MODEL,
+            q0,
+            reference,
+            scenario.obstacles_at,
+            duration_s=scenario.duration_s,
+        )
+        for extra in ({}, {"push_damping": False})
+    ]
+    assert runs[0].a_v.max() > 0.5  # the avoidance did act
+    np.testing.assert_array_equal(runs[0].qd, runs[1].qd)
