@@ -70,14 +70,17 @@ the saturation scales the whole command (the task term too) onto pi rad/s, and
 the arm whirls without moving the elbow away. The repulsion term is therefore
 damped by how well the critical point can move *along the push*: with the
 velocity transmission ratio ``alpha`` of ``J_M`` along ``[d_hat_o; 0]``
-(Chiu 1988), ``lambda^2 = lambda_p^2 + max(0, push_epsilon^2 - alpha^2)``,
-the Maciejewski-Klein / Chiaverini schedule with ``alpha`` for ``sigma_min``.
-Where ``alpha >= push_epsilon`` (0.2 m/rad by default) the term is
-the paper's to the bit; the term is bounded by ``(sqrt(5) / 2) a_v v_rep /
-push_epsilon`` for any ``J_M``, and what it asks along a direction the point
-can barely move in vanishes with that direction's gain. ``push_damping =
-false`` restores eq. 2 exactly. The task term ``J* (x_dot + K e)`` keeps the
-paper's damping.
+(Chiu 1988), the push rows of ``J_M`` get ``lambda_a^2 = max(0,
+push_epsilon^2 - alpha^2)`` on top of eq. 2's ``lambda_p^2``: the
+Maciejewski-Klein / Chiaverini schedule with ``alpha`` for ``sigma_min``; the
+mode's rows keep ``lambda_p``, so II and III still do not turn the tool.
+Where ``alpha >= push_epsilon`` (0.2 m/rad by default; the paper's cases 2 and
+3 never go below 0.217) the term is the paper's to the bit; it is bounded by
+``(sqrt(5) / 2) a_v v_rep / push_epsilon`` (Mode I, or wherever eq. 2 itself
+needs no damping), and what it asks along a direction the point can barely
+move in vanishes with that direction's gain.
+``push_damping = false`` restores eq. 2 exactly. The task term ``J* (x_dot +
+K e)`` keeps the paper's damping.
 
 Deviations:
     * **Error sign (eq. 8).** The paper writes ``e_p = P - P_d``; with
@@ -398,8 +401,9 @@ def repulsion_solve(
 ) -> tuple[Vector, float, float]:
     r"""The repulsion term ``J_M* [speed d_hat_o; 0]``, push-gain damped (ours).
 
-    ``J_M`` is ``J_I``, ``J_II`` or ``J_III`` (k x n; eqs. 7, 10, 12),
-    ``n~ = [d_hat_o; 0_(k-3)]`` and ``b = speed n~``. First eq. 2 as the
+    ``J_M`` is ``J_I``, ``J_II`` or ``J_III`` (k x n; eqs. 7, 10, 12), its
+    rows the push rows ``J_0p`` and the mode's rows ``J_c`` (none in I),
+    ``n~ = [d_hat_o; 0_(k-3)]`` and ``b = speed d_hat_o``. First eq. 2 as the
     paper has it, ``y_0 = (J_M J_M^T + lambda_p^2 I)^-1 n~`` with
     ``lambda_p`` from ``sigma_min(J_M)`` (``epsilon``, ``lambda_max``); then
     the push gain
@@ -409,33 +413,36 @@ def repulsion_solve(
     the velocity transmission ratio along ``n~`` (S. L. Chiu, "Task
     compatibility of manipulator postures", Int. J. Robotics Research 7(5),
     1988): the speed of the critical point along ``d_hat_o`` per unit joint
-    speed norm while the mode's other rows hold (the point does not move
-    sideways; in II/III the TCP does not turn about the constrained axes).
-    ``alpha -> 0`` as ``J_M`` loses rank *in the push direction*, whatever
-    ``sigma_min`` says, and ``alpha >= lambda_p``. With ``push_damping`` the
-    damping grows as ``alpha`` falls below ``push_epsilon``: the schedule of
-    Maciejewski & Klein (1988) and Chiaverini (1997) with ``alpha`` in
-    place of ``sigma_min`` and ``lambda_max = push_epsilon``,
+    speed norm while the mode's rows hold (the point does not move sideways;
+    in II/III the TCP does not turn about the constrained axes); for
+    ``lambda_p = 0`` it is that of ``J~ = J_0p (I - J_c^+ J_c)``, the point
+    Jacobian in the null space of the mode's rows (the Schur complement of
+    ``J_c J_c^T`` in ``J_M J_M^T`` is ``J~ J~^T``). ``alpha -> 0`` as
+    ``J_M`` loses rank *in the push direction*, whatever ``sigma_min`` says,
+    and ``alpha >= lambda_p``. With ``push_damping``, below ``push_epsilon``
+    the push rows get the extra damping of the Maciejewski & Klein (1988) /
+    Chiaverini (1997) schedule with ``alpha`` for ``sigma_min`` and
+    ``lambda_max = push_epsilon``:
 
-        ``lambda^2 = lambda_p^2 + max(0, push_epsilon^2 - alpha^2)``,
+        ``lambda_a^2 = max(0, push_epsilon^2 - alpha^2)``,
+        ``qd_o = J_M^T (J_M J_M^T + lambda_p^2 I + lambda_a^2 E)^-1 [b; 0]``,
 
-    and eq. 2 is solved again with that ``lambda``. Where ``alpha >=
-    push_epsilon`` the result is the paper's. Bounds, for any ``J_M``: eq. 2
-    at ``lambda_p`` gives ``|J* b| <= |b| / alpha`` (``G (G + lambda_p^2
-    I)^-2 <= (G + lambda_p^2 I)^-1``), more damping shrinks every singular
-    component, and ``|J* b| <= |b| / (2 lambda)``; the minimum of the two
-    peaks at ``alpha = 2 push_epsilon / sqrt(5)``, so
+    ``E = diag(I_3, 0)``. The mode's rows keep eq. 2's ``lambda_p``: with
+    ``lambda_p = 0`` they hold exactly (``J_c qd_o = 0``) and ``qd_o`` is
+    eq. 2 for ``J~`` with ``lambda_a``, ``J~^T (J~ J~^T + lambda_a^2 I)^-1
+    b`` (block elimination); in Mode I it is eq. 2 with ``lambda^2 =
+    lambda_p^2 + lambda_a^2``. Where ``alpha >= push_epsilon`` it is the
+    paper's term, and it is continuous in ``alpha``.
 
-        ``|qd_o| <= (sqrt(5) / 2) speed / push_epsilon``,
-
-    against ``speed / (2 lambda_max)`` = 500 rad/s per m/s for the paper's
-    eq. 2 alone. And joint motion along a singular direction in which the
-    point moves at ``sigma`` m/rad is at most ``sigma / (sigma^2 +
-    lambda^2)`` per m/s of push component: with the push mostly in such a
-    direction (``alpha`` small, ``lambda`` near ``push_epsilon``), that is
-    ``~ sigma / push_epsilon^2``, which vanishes with ``sigma``, where the
-    paper's damping gives ``sigma / (sigma^2 + lambda_max^2)``, largest
-    (500 rad/s per m/s) at ``sigma = lambda_max``.
+    Bounds (Mode I, or ``lambda_p = 0``; the tests check them): eq. 2 gives
+    ``|qd| <= |b| / alpha`` undamped and ``<= |b| / (2 lambda_a)``; their
+    minimum peaks at ``alpha = 2 push_epsilon / sqrt(5)``, so ``|qd_o| <=
+    (sqrt(5) / 2) speed / push_epsilon`` (11 rad/s at ``speed`` = 2 m/s)
+    against ``speed / (2 lambda_max)`` = 1000 rad/s for eq. 2 alone. A push
+    into a direction of gain ``sigma << push_epsilon`` (then ``lambda_a``
+    ~ ``push_epsilon``) is answered with ``sigma / push_epsilon^2`` per m/s,
+    which vanishes with ``sigma``, where eq. 2 alone answers ``sigma /
+    (sigma^2 + lambda_max^2)``: 500 rad/s per m/s at ``sigma = lambda_max``.
 
     Args:
         j_m: The mode's Jacobian ``J_M``, shape (k, n), ``k`` in {3, 5, 6}.
@@ -445,9 +452,9 @@ def repulsion_solve(
             ``push_epsilon``.
 
     Returns:
-        ``qd_o`` [rad/s] (n,), the ``lambda`` used and ``alpha`` [m/rad]
-        (``inf`` if ``n~`` has no component in the range of ``J_M``: then
-        ``qd_o = 0``).
+        ``qd_o`` [rad/s] (n,), the push rows' damping ``sqrt(lambda_p^2 +
+        lambda_a^2)`` and ``alpha`` [m/rad] (``inf`` if ``n~`` has no
+        component in the range of ``J_M``: then ``qd_o = 0``).
     """
     n_tilde = np.zeros(j_m.shape[0])
     n_tilde[:3] = normal
