@@ -14,6 +14,10 @@ References:
       J. Robotic Systems 5(6):527-552, 1988, doi:10.1002/rob.4620050603: the
       damping schedule ``lambda(sigma_min)`` the paper describes but does not
       write out.
+    * S. L. Chiu, "Task compatibility of manipulator postures", Int. J.
+      Robotics Research 7(5):13-21, 1988: the velocity transmission ratio
+      along a direction ``u``, ``(u^T (J J^T)^-1 u)^(-1/2)``, our push gain
+      ``alpha``.
     * B. Siciliano, L. Sciavicco, L. Villani, G. Oriolo, *Robotics:
       Modelling, Planning and Control*, Springer 2009, §3.7.3: the
       orientation error ``e_o = 1/2 (n x n_d + s x s_d + a x a_d)`` of eq. 8
@@ -51,6 +55,32 @@ Implemented equations (code names in brackets):
   between ``(v_inf, r_inf)`` and ``(v_sup, r_sup)``, clamped outside
   [:func:`influence_radius`]; joint speed saturation at ``theta_dot_max`` on
   every joint [:func:`saturate`].
+
+Extension (ours): push-gain damping of the repulsion term
+[:func:`repulsion_solve`, ``push_damping``, ``push_epsilon``]. Eq. 2's
+``lambda`` looks at ``sigma_min(J_M)`` with ``epsilon = lambda_max = 1e-3``
+(Table 1), and the DLS gain ``sigma / (sigma^2 + lambda^2)`` of a singular
+direction peaks at ``1 / (2 lambda) = 500`` rad/s per m/s at ``sigma =
+lambda``. For the task term that is harmless (its right-hand side ``x_dot + K
+e`` is small), but the repulsion asks ``a_v v_rep`` of up to 2 m/s of a point
+that may barely be able to move along ``d_hat_o``: an elbow approached along
+its own joint axis moves along it at 3.4e-4 m/rad (scenario
+``elbow_axis_approach``), so ``a_v = 0.02`` already asks 11 rad/s of the base,
+the saturation scales the whole command (the task term too) onto pi rad/s, and
+the arm whirls without moving the elbow away. The repulsion term is therefore
+damped by how well the critical point can move *along the push*: with the
+velocity transmission ratio ``alpha`` of ``J_M`` along ``[d_hat_o; 0]``
+(Chiu 1988), the push rows of ``J_M`` get ``lambda_a^2 = max(0,
+push_epsilon^2 - alpha^2)`` on top of eq. 2's ``lambda_p^2``: the
+Maciejewski-Klein / Chiaverini schedule with ``alpha`` for ``sigma_min``; the
+mode's rows keep ``lambda_p``, so II and III still do not turn the tool.
+Where ``alpha >= push_epsilon`` (0.2 m/rad by default; the paper's cases 2 and
+3 never go below 0.217) the term is the paper's to the bit; it is bounded by
+``(sqrt(5) / 2) a_v v_rep / push_epsilon`` (Mode I, or wherever eq. 2 itself
+needs no damping), and what it asks along a direction the point can barely
+move in vanishes with that direction's gain.
+``push_damping = false`` restores eq. 2 exactly. The task term ``J* (x_dot +
+K e)`` keeps the paper's damping.
 
 Deviations:
     * **Error sign (eq. 8).** The paper writes ``e_p = P - P_d``; with
@@ -166,6 +196,10 @@ class ClikRepulsiveParams:
             gives no activation function), ``0 <= d_full < r_inf``.
         use_surface_distance: Compare ``r`` with the surface clearance ``d``
             (true) or, as the paper, with the centre-to-axis ``d_o`` (false).
+        push_damping: Damp the repulsion term by its push gain (ours; see
+            :func:`repulsion_solve`); false: eq. 2 as the paper has it.
+        push_epsilon: Push gain ``alpha`` [m/rad] below which the repulsion
+            term is damped, and its largest extra damping (ours), > 0.
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
@@ -181,6 +215,8 @@ class ClikRepulsiveParams:
     theta_dot_max: float = math.pi
     d_full: float = 0.05
     use_surface_distance: bool = True
+    push_damping: bool = True
+    push_epsilon: float = 0.2
 
     def __post_init__(self) -> None:
         """Validate the values (the loader has checked their types).
@@ -189,7 +225,7 @@ class ClikRepulsiveParams:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
         require_finite(self, TABLE)
-        positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup")
+        positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup", "push_epsilon")
         non_negative = ("v_rep", "k_ep", "k_er", "lambda_max", "v_inf", "d_full")
         for name in positive:
             if not getattr(self, name) > 0.0:
@@ -261,16 +297,29 @@ def dls_solve(
     Returns:
         ``J* b`` (n,) and the ``lambda`` used.
     """
-    rows, cols = a.shape
-    if rows == _POINT_ROWS and cols >= _POINT_ROWS:
-        return _dls_solve3(a, b, epsilon, lambda_max)
-    return _dls_solve_lapack(a, b, epsilon, lambda_max)
+    y, lam = _gram_solve(a, b, epsilon, lambda_max)
+    solution: Vector = a.T @ y
+    return solution, lam
 
 
-def _dls_solve_lapack(
+def _gram_solve(
     a: Matrix, b: Vector, epsilon: float, lambda_max: float
 ) -> tuple[Vector, float]:
-    """:func:`dls_solve` through LAPACK (``eigvalsh``, ``solve``), any shape."""
+    """``y = (J J^T + lambda^2 I)^-1 b`` of eq. 2, so that ``J* b = J^T y``.
+
+    Returns ``y`` (k,) and ``lambda``; with ``lambda_max = 0`` and a
+    rank-deficient ``J``, ``y = (J J^T)^+ b`` (then ``J^T y = J^+ b``).
+    """
+    rows, cols = a.shape
+    if rows == _POINT_ROWS and cols >= _POINT_ROWS:
+        return _gram_solve3(a, b, epsilon, lambda_max)
+    return _gram_solve_lapack(a, b, epsilon, lambda_max)
+
+
+def _gram_solve_lapack(
+    a: Matrix, b: Vector, epsilon: float, lambda_max: float
+) -> tuple[Vector, float]:
+    """:func:`_gram_solve` through LAPACK (``eigvalsh``, ``solve``), any shape."""
     rows, cols = a.shape
     gram = a @ a.T
     sigma_min2 = float(np.linalg.eigvalsh(gram)[0]) if rows <= cols else 0.0
@@ -278,17 +327,19 @@ def _dls_solve_lapack(
     if lam > 0.0:
         gram[np.diag_indices(rows)] += lam * lam
     elif sigma_min2 < epsilon * epsilon:
-        # lambda_max = 0 and J rank-deficient: the Moore-Penrose limit.
-        pinv: Vector = np.linalg.pinv(a) @ b
+        # lambda_max = 0 and J rank-deficient: the Moore-Penrose limit,
+        # J^+ b = J^T (J J^T)^+ b with (J J^T)^+ = (J^+)^T J^+.
+        j_pinv = np.linalg.pinv(a)
+        pinv: Vector = j_pinv.T @ (j_pinv @ b)
         return pinv, 0.0
-    solution: Vector = a.T @ np.linalg.solve(gram, b)
-    return solution, lam
+    y: Vector = np.linalg.solve(gram, b).astype(np.float64, copy=False)
+    return y, lam
 
 
-def _dls_solve3(
+def _gram_solve3(
     a: Matrix, b: Vector, epsilon: float, lambda_max: float
 ) -> tuple[Vector, float]:
-    r""":func:`dls_solve` for a (3, n) ``J_0p`` (Mode I), with scalar algebra.
+    r""":func:`_gram_solve` for a (3, n) ``J_0p`` (Mode I), with scalar algebra.
 
     The smallest eigenvalue of the symmetric 3x3 Gram matrix ``G = J J^T``
     comes from the closed form (O. K. Smith, "Eigenvalues of a symmetric 3 x 3
@@ -323,7 +374,7 @@ def _dls_solve3(
         # Near (or below) the damping threshold, and ill-conditioned: the
         # closed form loses accuracy for (near-)repeated eigenvalues (acos
         # near +/-1) and the adjugate for rank <= 1; LAPACK decides there.
-        return _dls_solve_lapack(a, b, epsilon, lambda_max)
+        return _gram_solve_lapack(a, b, epsilon, lambda_max)
     lam = 0.0
     # Here sigma_min >= 2 epsilon (lambda = 0) and cond(G) <= 1 / _MIN_RATIO.
     # Adjugate of the symmetric matrix, then y = adj(G) b / det(G).
@@ -342,8 +393,89 @@ def _dls_solve3(
             (c02 * b0 + c12 * b1 + c22 * b2) / det,
         ]
     )
-    solution: Vector = a.T @ y
-    return solution, lam
+    return y, lam
+
+
+def repulsion_solve(
+    j_m: Matrix, normal: Vector, speed: float, params: ClikRepulsiveParams
+) -> tuple[Vector, float, float]:
+    r"""The repulsion term ``J_M* [speed d_hat_o; 0]``, push-gain damped (ours).
+
+    ``J_M`` is ``J_I``, ``J_II`` or ``J_III`` (k x n; eqs. 7, 10, 12), its
+    rows the push rows ``J_0p`` and the mode's rows ``J_c`` (none in I),
+    ``n~ = [d_hat_o; 0_(k-3)]`` and ``b = speed d_hat_o``. First eq. 2 as the
+    paper has it, ``y_0 = (J_M J_M^T + lambda_p^2 I)^-1 n~`` with
+    ``lambda_p`` from ``sigma_min(J_M)`` (``epsilon``, ``lambda_max``); then
+    the push gain
+
+        ``alpha = (n~^T y_0)^(-1/2)``  [m/rad],
+
+    the velocity transmission ratio along ``n~`` (S. L. Chiu, "Task
+    compatibility of manipulator postures", Int. J. Robotics Research 7(5),
+    1988): the speed of the critical point along ``d_hat_o`` per unit joint
+    speed norm while the mode's rows hold (the point does not move sideways;
+    in II/III the TCP does not turn about the constrained axes); for
+    ``lambda_p = 0`` it is that of ``J~ = J_0p (I - J_c^+ J_c)``, the point
+    Jacobian in the null space of the mode's rows (the Schur complement of
+    ``J_c J_c^T`` in ``J_M J_M^T`` is ``J~ J~^T``). ``alpha -> 0`` as
+    ``J_M`` loses rank *in the push direction*, whatever ``sigma_min`` says,
+    and ``alpha >= lambda_p``. With ``push_damping``, below ``push_epsilon``
+    the push rows get the extra damping of the Maciejewski & Klein (1988) /
+    Chiaverini (1997) schedule with ``alpha`` for ``sigma_min`` and
+    ``lambda_max = push_epsilon``:
+
+        ``lambda_a^2 = max(0, push_epsilon^2 - alpha^2)``,
+        ``qd_o = J_M^T (J_M J_M^T + lambda_p^2 I + lambda_a^2 E)^-1 [b; 0]``,
+
+    ``E = diag(I_3, 0)``. The mode's rows keep eq. 2's ``lambda_p``: with
+    ``lambda_p = 0`` they hold exactly (``J_c qd_o = 0``) and ``qd_o`` is
+    eq. 2 for ``J~`` with ``lambda_a``, ``J~^T (J~ J~^T + lambda_a^2 I)^-1
+    b`` (block elimination); in Mode I it is eq. 2 with ``lambda^2 =
+    lambda_p^2 + lambda_a^2``. Where ``alpha >= push_epsilon`` it is the
+    paper's term, and it is continuous in ``alpha``.
+
+    Bounds (Mode I, or ``lambda_p = 0``; the tests check them): eq. 2 gives
+    ``|qd| <= |b| / alpha`` undamped and ``<= |b| / (2 lambda_a)``; their
+    minimum peaks at ``alpha = 2 push_epsilon / sqrt(5)``, so ``|qd_o| <=
+    (sqrt(5) / 2) speed / push_epsilon`` (11 rad/s at ``speed`` = 2 m/s)
+    against ``speed / (2 lambda_max)`` = 1000 rad/s for eq. 2 alone. A push
+    into a direction of gain ``sigma << push_epsilon`` (then ``lambda_a``
+    ~ ``push_epsilon``) is answered with ``sigma / push_epsilon^2`` per m/s,
+    which vanishes with ``sigma``, where eq. 2 alone answers ``sigma /
+    (sigma^2 + lambda_max^2)``: 500 rad/s per m/s at ``sigma = lambda_max``.
+
+    Args:
+        j_m: The mode's Jacobian ``J_M``, shape (k, n), ``k`` in {3, 5, 6}.
+        normal: Push direction ``d_hat_o``, unit, base frame, shape (3,).
+        speed: Repulsive speed ``a_v v_rep`` [m/s], >= 0.
+        params: Supplies ``epsilon``, ``lambda_max``, ``push_damping`` and
+            ``push_epsilon``.
+
+    Returns:
+        ``qd_o`` [rad/s] (n,), the push rows' damping ``sqrt(lambda_p^2 +
+        lambda_a^2)`` and ``alpha`` [m/rad] (``inf`` if ``n~`` has no
+        component in the range of ``J_M``: then ``qd_o = 0``).
+    """
+    n_tilde = np.zeros(j_m.shape[0])
+    n_tilde[:3] = normal
+    y, lam = _gram_solve(j_m, n_tilde, params.epsilon, params.lambda_max)
+    gain2 = float(n_tilde @ y)
+    alpha = 1.0 / math.sqrt(gain2) if gain2 > 0.0 else math.inf
+    eps = params.push_epsilon
+    if params.push_damping and alpha < eps:
+        lam_a2 = (eps - alpha) * (eps + alpha)
+        gram = j_m @ j_m.T
+        gram[np.diag_indices(gram.shape[0])] += lam * lam
+        # Only the push rows get lambda_a: the mode's rows stay as eq. 2 has
+        # them (exact if lambda_p = 0), i.e. eq. 2 for J~ = J_0p P_c.
+        gram[np.diag_indices(_POINT_ROWS)] += lam_a2
+        lam = math.sqrt(lam * lam + lam_a2)
+        if params.lambda_max > 0.0:
+            y = np.linalg.solve(gram, n_tilde).astype(np.float64, copy=False)
+        else:  # lambda_p = 0: the mode's rows may be rank deficient
+            y = np.linalg.pinv(gram, hermitian=True) @ n_tilde
+    qd_o: Vector = j_m.T @ (speed * y)
+    return qd_o, lam, alpha
 
 
 def task_error(p: Vector, r: Matrix, p_d: Vector, r_d: Matrix) -> Vector:
@@ -518,9 +650,10 @@ class ClikRepulsive:
                 e=e,
             )
         pair = scene[index]
-        x_dot_o = (a_v * p.v_rep) * pair.normal  # a_v v_rep d_hat_o
-        j_m, rhs = self._mode_system(kin.J, pair.J_p, x_dot_o)
-        qd_o, _ = dls_solve(j_m, rhs, p.epsilon, p.lambda_max)
+        # x_dot_o = a_v v_rep d_hat_o (eq. 7), damped by its push gain.
+        qd_o, _, _ = repulsion_solve(
+            self._mode_jacobian(kin.J, pair.J_p), pair.normal, a_v * p.v_rep, p
+        )
         qd, scale = saturate(qd_clik + qd_o, limit)
         return StepResult(
             qd=qd,
@@ -535,21 +668,15 @@ class ClikRepulsive:
             e=e,
         )
 
-    def _mode_system(
-        self, jac: Matrix, j_0p: Matrix, x_dot_o: Vector
-    ) -> tuple[Matrix, Vector]:
-        """``J_M`` and ``[x_dot_o; 0]`` of eq. 7 (I), 9-10 (II) or 11-12 (III)."""
+    def _mode_jacobian(self, jac: Matrix, j_0p: Matrix) -> Matrix:
+        """``J_M`` of eq. 7 (I), 10 (II) or 12 (III), for ``[x_dot_o; 0]``."""
         mode = self.params.mode
         if mode is Mode.SIX_DOF:
-            return j_0p, x_dot_o  # J_I = J_0p (eq. 7)
+            return j_0p  # J_I = J_0p (eq. 7)
         if mode is Mode.SCHOENFLIES:
             # J_II = [J_0p; J_r4; J_r5], rows 3-4 of J = omega_x, omega_y (eq. 10)
-            rhs = np.zeros(5)
-            rhs[:3] = x_dot_o
-            return np.vstack([j_0p, jac[3:_SECOND_ROW]]), rhs
-        rhs = np.zeros(6)  # J_III = [J_0p; J_r] (eq. 12)
-        rhs[:3] = x_dot_o
-        return np.vstack([j_0p, jac[3:]]), rhs
+            return np.vstack([j_0p, jac[3:_SECOND_ROW]])
+        return np.vstack([j_0p, jac[3:]])  # J_III = [J_0p; J_r] (eq. 12)
 
     def _critical(
         self, scene: Sequence[DistancePair]
