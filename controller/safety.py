@@ -1,0 +1,748 @@
+r"""The safety layer: a minimal-intervention QP between every strategy and the guard.
+
+Every cycle, whatever the strategy commands (``qd_desired``) passes through
+:meth:`SafetyLayer.filter`, which returns the joint velocity closest to it
+that keeps every constrained distance above ``d_s``, every joint inside its
+limits, and every joint speed and acceleration within bounds:
+
+.. code-block:: text
+
+    min_qd  1/2 (qd - qd_desired)^T W (qd - qd_desired)                  (1)
+    s.t.    lo <= qd <= hi                                  hard box     (2)
+            gradient_p qd + drift_p >= -xi (d_p - d_s) / (d_i - d_s)
+                                         for every pair with d_p < d_i   (3)
+            +-qd_j >= -xi_j (m_j - rho_s) / (rho_j - rho_s)
+                                         for every joint margin m_j < rho_j (4)
+
+References:
+    * B. Faverjon, P. Tournassoud, "A local based approach for path planning
+      of manipulators with a high number of degrees of freedom", IEEE ICRA
+      1987, pp. 1152-1159, doi:10.1109/ROBOT.1987.1087982: the velocity
+      damper (3), ``d_dot >= -xi (d - d_s) / (d_i - d_s)``.
+    * J. Haviland, P. Corke, "NEO: A Novel Expeditious Optimisation Algorithm
+      for Reactive Motion Control of Manipulators", IEEE RA-L 6(2):1043-1050,
+      2021, doi:10.1109/LRA.2021.3056060: the damper inside a QP, with the
+      obstacle's own velocity in ``d_dot`` (our ``drift``), and joint limits
+      as dampers (4).
+    * ISO/TS 15066:2016, "Robots and robotic devices - Collaborative robots",
+      clause 5.5.4 (speed and separation monitoring): the separation-dependent
+      speed cap; ISO 10218-1:2011, clause 5.6: the collaborative reduced speed
+      of 250 mm/s that the cap's floor is scaled from.
+    * D. Goldfarb, A. Idnani, "A numerically stable dual method for solving
+      strictly convex quadratic programs", Math. Programming 27:1-33, 1983,
+      doi:10.1007/BF02591962 (``quadprog``, the solver).
+
+The rows: :class:`PairRows`
+---------------------------
+A constrained distance ``d`` (surface to surface) moves as
+``d_dot = gradient qd + drift``. For a robot-obstacle pair
+(:func:`rows_from_scene`) ``gradient = normal^T J_p`` (``J_p`` the point
+Jacobian of the robot point ``P_r``, :mod:`controller.geometry`) and
+``drift = -normal^T v_obstacle``: an obstacle moving toward the arm makes the
+arm retreat (NEO's velocity term); the other arms of a cell arrive as capsule
+obstacles with their velocity and are treated alike. For a self pair
+(:func:`rows_from_self`) both sides are the arm's own:
+``gradient = normal^T (J_a - J_b)``, ``drift = 0``.
+
+The damper's gain from the acceleration limits (braking distance)
+-----------------------------------------------------------------
+On the damper's boundary ``d - d_s`` decays as ``exp(-t xi / (d_i - d_s))``,
+so the distance rate it asks for changes at most as fast as
+``d_ddot = xi^2 (d - d_s) / (d_i - d_s)^2 <= xi^2 / (d_i - d_s)`` (at
+``d = d_i``). Two requirements follow, with ``a_brake`` the deceleration of a
+distance the arm is assumed to deliver and ``v_design`` the obstacle speed
+the layer is designed for:
+
+* the damper never asks for more than ``a_brake``: ``xi^2 <= a_brake (d_i -
+  d_s)``;
+* an obstacle entering ``d_i`` at ``v_design`` needs no step in the command
+  (the bound at ``d_i`` is ``-xi``): ``xi >= v_design``.
+
+Both hold with ``xi = sqrt(a_brake (d_i - d_s))`` if ``d_i - d_s >=
+v_design^2 / a_brake``, the exponential profile's braking distance (twice
+the ``v^2 / (2 a)`` of a constant deceleration). So the layer takes
+``d_i = max(d_influence, d_s + v_design^2 / a_brake)`` and
+``xi = sqrt(a_brake (d_i - d_s))`` (or, with ``xi`` given, ``d_i =
+max(d_influence, d_s + xi^2 / a_brake)``), where ``a_brake = brake_lever *
+min(qdd_max)``: the deceleration of a point ``brake_lever`` from the axis of
+the weakest joint. On the UR5e (40 rad/s^2) that is 8 m/s^2, ``d_i = 0.15``
+m and ``xi = 1.02`` m/s; on the iiwa (5.44 rad/s^2) 1.09 m/s^2, ``d_i =
+0.25`` m and ``xi = 0.5`` m/s. :attr:`SafetyLayer.d_influence` and
+:attr:`SafetyLayer.xi` hold the values in force.
+
+The same argument sizes the joint dampers (4), where the deceleration is
+exactly ``qdd_max_j``: ``rho_j = max(joint_influence, rho_s + qd_max_j^2 /
+qdd_max_j)``, ``xi_j = sqrt(qdd_max_j (rho_j - rho_s))`` (``>= qd_max_j``),
+with ``m_j = q_j - q_min_j`` (row ``+e_j``) or ``q_max_j - q_j`` (row
+``-e_j``).
+
+One step: with ``d' = d + dt d_dot`` the first-order prediction, (3) gives
+``d' - d_s >= (d - d_s) (1 - xi dt / (d_i - d_s))``: ``d' >= d_s`` whenever
+``d >= d_s`` and ``xi dt < d_i - d_s`` (checked at construction; 0.016 on the
+UR5e at 500 Hz, so the discrete damper is the continuous one to 2 %). The
+bound is a *rate* [m/s]; mink's ``CollisionAvoidanceLimit`` bounds the
+per-step change by ``gain (d - d_min) / dt``, which grows as ``1 / dt`` (at
+500 Hz and its gain 0.85 a step may close 425 times the gap left), so its
+damper does not hold before contact. The exact kinematics differ from the
+prediction by second-order terms (the point's path curves, the closest point
+slides): ``O(|v|^2 dt^2 / r)``, micrometres at these speeds (the tests bound
+it with the scene builder at ``q + qd dt``).
+
+The speed cap near obstacles (ISO/TS 15066 in spirit)
+-----------------------------------------------------
+Speed and separation monitoring keeps the separation above ``S_p = v_r T +
+C``: the robot speed allowed grows linearly with the separation beyond the
+intrusion margin ``C``. Here, with ``d`` the smallest robot-obstacle
+distance (self pairs do not count), every joint obeys ``|qd_j| <=
+min(qd_max_j, cap(d))``::
+
+    cap(d) = cap_min + (max(qd_max) - cap_min) * clip(ramp, 0, 1)
+    ramp = (d - d_s) / (cap_distance - d_s)
+
+``C = d_s``, and the floor ``cap_min`` keeps a retreat possible at contact
+distance. The default floor, 0.5 rad/s, moves a point 0.5 m from an axis at
+ISO 10218-1's reduced speed of 250 mm/s; with ``cap_distance = 0.30`` m the
+UR5e's joints are held to 1.6 rad/s at the 0.137 m where the issue's
+``clik_repulsive`` whirl began (base at pi rad/s) and to 0.9 rad/s at 0.06 m.
+A joint cap bounds a point's speed by the cap times the sum of its lever
+arms. Rows up to :attr:`SafetyLayer.row_distance` (``max(d_i,
+cap_distance)``) are needed for the cap; only those closer than ``d_i``
+carry a damper.
+
+The box (2): hard, never empty
+------------------------------
+``[lo_j, hi_j]`` is ``[-v_j, v_j]`` (``v_j = min(qd_max_j, cap)``)
+intersected with the acceleration window ``[prev_j - a_j, prev_j + a_j]``,
+``a_j = qdd_max_j dt`` (shrunk by ``1e-12`` relative, so that
+:class:`~controller.command_guard.CommandGuard` lets the result through
+unchanged). When the cap is below what one step can reach (the cap fell as
+an obstacle came near), the window does not meet ``[-v_j, v_j]`` and the box
+is the window's end nearest to it: the joint decelerates at ``qdd_max_j`` and
+reaches the cap as fast as physics allows. ``prev`` is the previous command,
+clipped to ``+-qd_max``.
+
+Solving
+-------
+1. **Fast path.** If ``qd_desired`` already satisfies the exact box (the
+   guard's own test) and every damper, it is returned unchanged, no solver.
+2. **Hard QP.** Otherwise (1)-(4) by ``quadprog``; joints whose box is a
+   point are fixed and eliminated first.
+3. **Infeasible** (the hard QP has no solution: an obstacle closes faster
+   than the arm can retreat within its limits): every damper row gets a slack
+   ``s_p >= 0`` (``row + s_p >= bound``) with the cost ``slack_weight / 2
+   |s|^2`` added to (1), the box staying hard: the least-violating command
+   (its distance to ``qd_desired`` is worth ``1 / slack_weight`` of the
+   violation), which decelerates within the acceleration bound. The cycle and
+   the episode (a run of infeasible cycles) are counted.
+
+Weights ``W`` are ``diag(joint_weights)`` (identity by default). Units: rows of
+(3) are in m/s, rows of (4) in rad/s; their slacks share ``slack_weight``.
+
+Pure: numpy and ``quadprog``, no I/O, no clock; the caller logs from
+:class:`SafetyResult` and the counters.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Final, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import quadprog
+
+from controller.arrays import IndexArray, Matrix, Vector
+from controller.geometry import DistanceScene, StaleSceneError
+from controller.self_collision import (
+    SelfDistanceScene,
+    distance_gradient_rows,
+    self_obstacle_id,
+)
+from protocol.process.config import ConfigError
+
+__all__ = [
+    "TABLE",
+    "PairRows",
+    "SafetyLayer",
+    "SafetyParams",
+    "SafetyResult",
+    "rows_from_scene",
+    "rows_from_self",
+    "stack",
+]
+
+TABLE: Final = "controller.safety"
+"""Configuration table of :class:`SafetyParams` (the prefix of its errors' keys)."""
+_GUARD_MARGIN: Final = 1e-12
+"""Relative shrink of the acceleration window, against the guard's rounding."""
+_ACTIVE_TOL: Final = 1e-9
+"""A damper row within this of its bound [m/s or rad/s] counts as active."""
+_CHECK_TOL: Final = 1e-9
+"""A hard-QP solution violating a damper by more than this is not trusted."""
+
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyParams:
+    r"""Parameters of the safety layer (module docstring for the derivations).
+
+    Attributes:
+        d_safe: ``d_s`` [m]: the surface-to-surface distance the layer keeps.
+        d_influence: ``d_i`` asked for [m]: pairs closer than this are
+            constrained by a damper; the layer enlarges it to the braking
+            distance if needed (:attr:`SafetyLayer.d_influence`).
+        xi: Damper gain ``xi`` [m/s]: the approach speed allowed at ``d_i``;
+            ``None``: ``sqrt(a_brake (d_i - d_s))``, the largest gain whose
+            damper never asks for more than ``a_brake``.
+        design_speed: ``v_design`` [m/s]: obstacle speed that, entering
+            ``d_i``, needs no step in the command (sizes ``d_i`` when ``xi``
+            is ``None``).
+        brake_lever: Lever arm [m] of the assumed braking point about the
+            weakest joint: ``a_brake = brake_lever * min(qdd_max)`` [m/s^2].
+        joint_margin: ``rho_s`` [rad]: distance to a joint limit the joint
+            damper keeps.
+        joint_influence: ``rho_i`` asked for [rad]: joint margins below this
+            are damped (enlarged per joint to its braking distance).
+        cap_distance: [m] below this robot-obstacle distance the joint speed
+            cap applies; ``> d_safe``.
+        cap_min: [rad/s] the joint speed cap at ``d <= d_safe``; it grows
+            linearly to ``max(qd_max)`` at ``cap_distance``.
+        slack_weight: Weight of ``1/2 |s|^2`` (slack [m/s]) against ``1/2
+            |qd - qd_desired|^2_W`` ([rad/s]) in an infeasible cycle.
+        joint_weights: Diagonal of ``W`` (one per joint, > 0), or ``None``
+            for the identity.
+    """
+
+    d_safe: float = 0.02
+    d_influence: float = 0.15
+    xi: float | None = None
+    design_speed: float = 0.5
+    brake_lever: float = 0.2
+    joint_margin: float = 0.05
+    joint_influence: float = 0.3
+    cap_distance: float = 0.30
+    cap_min: float = 0.5
+    slack_weight: float = 1e6
+    joint_weights: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        """Validate.
+
+        Raises:
+            ConfigError: Naming ``controller.safety.<field>``.
+        """
+        for name in (
+            "d_safe",
+            "d_influence",
+            "design_speed",
+            "brake_lever",
+            "joint_margin",
+            "joint_influence",
+            "cap_distance",
+            "cap_min",
+            "slack_weight",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ConfigError(
+                    f"{TABLE}.{name}", f"must be finite and > 0, got {value!r}"
+                )
+        if self.xi is not None and not (math.isfinite(self.xi) and self.xi > 0.0):
+            raise ConfigError(f"{TABLE}.xi", f"must be finite and > 0, got {self.xi!r}")
+        if not self.d_influence > self.d_safe:
+            raise ConfigError(f"{TABLE}.d_influence", "must be > d_safe")
+        if not self.cap_distance > self.d_safe:
+            raise ConfigError(f"{TABLE}.cap_distance", "must be > d_safe")
+        if not self.joint_influence > self.joint_margin:
+            raise ConfigError(f"{TABLE}.joint_influence", "must be > joint_margin")
+        if self.joint_weights is not None and not all(
+            math.isfinite(w) and w > 0.0 for w in self.joint_weights
+        ):
+            raise ConfigError(f"{TABLE}.joint_weights", "must all be finite and > 0")
+
+
+class PairRows(NamedTuple):
+    r"""Linearised distances the layer constrains: ``d_dot = gradient @ qd + drift``.
+
+    Attributes:
+        d: Surface distances [m], shape (P,).
+        gradient: ``dd/dq`` [m/rad], shape (P, n): ``normal^T J_p`` for a
+            robot-obstacle pair, ``normal^T (J_a - J_b)`` for a self pair.
+        drift: The other side's contribution [m/s], shape (P,):
+            ``-normal^T v_obstacle``; 0 for self pairs.
+        obstacle: Feed id of the obstacle (``>= 0``), or
+            :func:`~controller.self_collision.self_obstacle_id` of the other
+            capsule for a self pair (``<= -2``), shape (P,) (diagnostics).
+        capsule: Capsule index on the robot side (``a`` of a self pair), (P,).
+        capped: Whether the row's distance sets the speed cap (robot-obstacle
+            pairs, including other arms; not self pairs), shape (P,).
+    """
+
+    d: Vector
+    gradient: Matrix
+    drift: Vector
+    obstacle: IndexArray
+    capsule: IndexArray
+    capped: BoolArray
+
+    @classmethod
+    def empty(cls, n: int) -> PairRows:
+        """No rows, for an arm of ``n`` joints."""
+        return cls(
+            d=np.zeros(0),
+            gradient=np.zeros((0, n)),
+            drift=np.zeros(0),
+            obstacle=np.zeros(0, dtype=np.intp),
+            capsule=np.zeros(0, dtype=np.intp),
+            capped=np.zeros(0, dtype=np.bool_),
+        )
+
+
+def rows_from_scene(scene: DistanceScene, d_influence: float) -> PairRows:
+    """The robot-obstacle pairs closer than ``d_influence``, as rows.
+
+    Selects on the scene's distances first and builds gradients for those
+    pairs only (:func:`~controller.self_collision.distance_gradient_rows`:
+    ``normal . J_p`` without a 3 x n Jacobian per pair).
+
+    Args:
+        scene: The obstacle scene at the model's current ``q``.
+        d_influence: Pairs with ``d < d_influence`` [m] are kept; pass
+            :attr:`SafetyLayer.row_distance` (dampers and the cap).
+
+    Returns:
+        The rows, obstacle-major as in the scene; ``capped`` all true.
+
+    Raises:
+        StaleSceneError: If the model moved on since the scene was computed.
+    """
+    model = scene.model
+    index = np.flatnonzero(scene.d < d_influence)
+    if not index.size:
+        return PairRows.empty(model.n)
+    if model.generation != scene.generation:
+        raise StaleSceneError(scene.generation, model.generation)
+    p_robot, _, normal = scene.vectors_of(index)
+    j, k = np.divmod(index, len(model.capsule_names))
+    gradient = distance_gradient_rows(model, scene.segments.link[k], p_robot, normal)
+    drift = -np.einsum("pc,pc->p", normal, scene.obstacle_velocity[j])
+    return PairRows(
+        d=scene.d[index],
+        gradient=gradient,
+        drift=drift,
+        obstacle=np.asarray(scene.obstacle_ids[j], dtype=np.intp),
+        capsule=k.astype(np.intp),
+        capped=np.ones(index.size, dtype=np.bool_),
+    )
+
+
+def rows_from_self(scene: SelfDistanceScene, d_influence: float) -> PairRows:
+    """The self pairs closer than ``d_influence``, as rows (both sides move).
+
+    Args:
+        scene: The self scene at the model's current ``q``.
+        d_influence: Pairs with ``d < d_influence`` [m] are kept.
+
+    Returns:
+        The rows; ``drift`` zero, ``capped`` all false.
+
+    Raises:
+        StaleSceneError: If the model moved on since the scene was computed.
+    """
+    index = np.flatnonzero(scene.d < d_influence)
+    if not index.size:
+        return PairRows.empty(scene.model.n)
+    b = scene.b[index]
+    return PairRows(
+        d=scene.d[index],
+        gradient=scene.gradient_rows(index),
+        drift=np.zeros(index.size),
+        obstacle=np.array(
+            [self_obstacle_id(int(i)) for i in b.tolist()], dtype=np.intp
+        ),
+        capsule=np.asarray(scene.a[index], dtype=np.intp),
+        capped=np.zeros(index.size, dtype=np.bool_),
+    )
+
+
+def stack(*rows: PairRows) -> PairRows:
+    """Concatenate row sets (e.g. obstacle and self rows) into one.
+
+    Raises:
+        ValueError: Without any row set, or with different joint counts.
+    """
+    if not rows:
+        msg = "stack needs at least one PairRows (PairRows.empty(n) for none)"
+        raise ValueError(msg)
+    if len(rows) == 1:
+        return rows[0]
+    widths = {r.gradient.shape[1] for r in rows}
+    if len(widths) != 1:
+        msg = f"rows of different joint counts: {sorted(widths)}"
+        raise ValueError(msg)
+    return PairRows(
+        d=np.concatenate([r.d for r in rows]),
+        gradient=np.concatenate([r.gradient for r in rows], axis=0),
+        drift=np.concatenate([r.drift for r in rows]),
+        obstacle=np.concatenate([r.obstacle for r in rows]),
+        capsule=np.concatenate([r.capsule for r in rows]),
+        capped=np.concatenate([r.capped for r in rows]),
+    )
+
+
+class SafetyResult(NamedTuple):
+    """What the layer did to one command.
+
+    Attributes:
+        qd: The command to send [rad/s], shape (n,) (a new array).
+        modified: False: the strategy's command came back unchanged (bit for
+            bit, no solver ran).
+        infeasible: The dampers could not all hold within the box: slack was
+            needed (the least-violating command).
+        slack_max: Largest damper violation accepted [m/s or rad/s]; 0 when
+            feasible.
+        active: Damper rows (pairs and joint limits) at their bound at the
+            solution.
+        speed_cap: The near-obstacle joint speed cap in force [rad/s]
+            (``max(qd_max)`` when none).
+        d_min: Smallest distance over the rows given [m] (``inf`` if none).
+    """
+
+    qd: Vector
+    modified: bool
+    infeasible: bool
+    slack_max: float
+    active: int
+    speed_cap: float
+    d_min: float
+
+
+class _Problem(NamedTuple):
+    """The damper rows of one cycle: ``A qd >= b``."""
+
+    A: Matrix
+    b: Vector
+
+
+class SafetyLayer:
+    r"""The per-cycle filter (module docstring); holds limits and counters.
+
+    Args:
+        qd_max: Joint speed limits [rad/s], shape (n,), > 0.
+        qdd_max: Joint acceleration limits [rad/s^2], shape (n,), > 0.
+        q_min: Lower joint position limits [rad], shape (n,).
+        q_max: Upper joint position limits [rad], shape (n,), > ``q_min``.
+        dt: Control period [s], > 0.
+        params: The parameters; ``None`` for the defaults.
+
+    Attributes:
+        params: The parameters as given.
+        d_safe: ``d_s`` [m].
+        d_influence: ``d_i`` in force [m] (>= ``params.d_influence``).
+        xi: Damper gain in force [m/s].
+        a_brake: Assumed distance deceleration [m/s^2].
+        row_distance: Pairs closer than this [m] matter (dampers or cap):
+            the distance to pass to :func:`rows_from_scene`.
+        joint_influence: ``rho_j`` in force per joint [rad], shape (n,).
+        joint_xi: ``xi_j`` per joint [rad/s], shape (n,).
+        cycles: Calls of :meth:`filter`.
+        modified_cycles: Cycles whose command was changed.
+        infeasible_cycles: Cycles that needed slack.
+        infeasible_episodes: Runs of consecutive infeasible cycles.
+        capped_cycles: Cycles with a speed cap below ``max(qd_max)``.
+        slack_max: Largest slack accepted so far [m/s or rad/s].
+
+    Raises:
+        ValueError: On inconsistent limits, or a gain whose one-step
+            prediction would overshoot (``xi dt >= d_i - d_s``).
+    """
+
+    def __init__(  # noqa: PLR0917 (the limits, as CommandGuard takes them)
+        self,
+        qd_max: npt.ArrayLike,
+        qdd_max: npt.ArrayLike,
+        q_min: npt.ArrayLike,
+        q_max: npt.ArrayLike,
+        dt: float,
+        params: SafetyParams | None = None,
+    ) -> None:
+        p = params if params is not None else SafetyParams()
+        self.params = p
+        self.qd_max: Vector = np.array(qd_max, dtype=np.float64)
+        self.qdd_max: Vector = np.array(qdd_max, dtype=np.float64)
+        self.q_min: Vector = np.array(q_min, dtype=np.float64)
+        self.q_max: Vector = np.array(q_max, dtype=np.float64)
+        n = self.qd_max.shape[0]
+        shapes = {a.shape for a in (self.qd_max, self.qdd_max, self.q_min, self.q_max)}
+        if shapes != {(n,)} or n == 0:
+            msg = f"limits must share one shape (n,), got {sorted(shapes)}"
+            raise ValueError(msg)
+        if not (np.all(self.qd_max > 0) and np.all(self.qdd_max > 0) and dt > 0):
+            msg = "qd_max, qdd_max and dt must be > 0"
+            raise ValueError(msg)
+        if not np.all(self.q_max > self.q_min):
+            msg = "q_max must exceed q_min"
+            raise ValueError(msg)
+        weights = np.ones(n) if p.joint_weights is None else np.array(p.joint_weights)
+        if weights.shape != (n,):
+            msg = f"joint_weights needs {n} values, got {weights.shape[0]}"
+            raise ValueError(msg)
+        self.n = n
+        self.dt = float(dt)
+        self._weights = weights
+        self._hessian = np.diag(weights)
+        self._dqd: Vector = self.qdd_max * self.dt
+        self._dqd_inner: Vector = self._dqd * (1.0 - _GUARD_MARGIN)
+        # Braking: module docstring, "The damper's gain".
+        self.d_safe = p.d_safe
+        self.a_brake = p.brake_lever * float(self.qdd_max.min())
+        approach = p.design_speed if p.xi is None else p.xi
+        self.d_influence = max(p.d_influence, p.d_safe + approach**2 / self.a_brake)
+        self.xi = (
+            math.sqrt(self.a_brake * (self.d_influence - p.d_safe))
+            if p.xi is None
+            else p.xi
+        )
+        span = self.d_influence - p.d_safe
+        if not self.xi * self.dt < span:
+            msg = (
+                f"xi dt = {self.xi * self.dt:.4g} m must be below d_i - d_s = "
+                f"{span:.4g} m, or one step may overshoot d_s"
+            )
+            raise ValueError(msg)
+        self._gain = self.xi / span
+        self.row_distance = max(self.d_influence, p.cap_distance)
+        self.joint_influence: Vector = np.maximum(
+            p.joint_influence, p.joint_margin + self.qd_max**2 / self.qdd_max
+        )
+        self.joint_xi: Vector = np.sqrt(
+            self.qdd_max * (self.joint_influence - p.joint_margin)
+        )
+        self._joint_gain: Vector = self.joint_xi / (
+            self.joint_influence - p.joint_margin
+        )
+        self._cap_top = float(self.qd_max.max())
+        self._cap_slope = (self._cap_top - p.cap_min) / (p.cap_distance - p.d_safe)
+        self._eye = np.eye(n)
+        self._box_rows = np.hstack([self._eye, -self._eye])
+        self.cycles = 0
+        self.modified_cycles = 0
+        self.infeasible_cycles = 0
+        self.infeasible_episodes = 0
+        self.capped_cycles = 0
+        self.slack_max = 0.0
+        self._was_infeasible = False
+
+    # ------------------------------------------------------------ parts
+    def speed_cap(self, d: float) -> float:
+        """The joint speed cap [rad/s] at robot-obstacle distance ``d`` [m].
+
+        ``cap_min`` at ``d <= d_s``, linear up to ``max(qd_max)`` at
+        ``cap_distance`` and beyond (module docstring).
+        """
+        p = self.params
+        if d >= p.cap_distance:
+            return self._cap_top
+        if d <= p.d_safe:
+            return p.cap_min
+        return p.cap_min + self._cap_slope * (d - p.d_safe)
+
+    def _problem(self, q: Vector, rows: PairRows) -> _Problem:
+        """Damper rows (3) and (4) in the form ``A qd >= b``."""
+        p = self.params
+        near = rows.d < self.d_influence
+        if near.all():
+            a_pairs, d, drift = rows.gradient, rows.d, rows.drift
+        else:
+            a_pairs, d, drift = rows.gradient[near], rows.d[near], rows.drift[near]
+        b_pairs = -self._gain * (d - p.d_safe) - drift
+        lower = q - self.q_min
+        upper = self.q_max - q
+        low_rows = lower < self.joint_influence
+        high_rows = upper < self.joint_influence
+        if not (low_rows.any() or high_rows.any()):
+            return _Problem(a_pairs, b_pairs)
+        gain, margin = self._joint_gain, p.joint_margin
+        low = np.flatnonzero(low_rows)
+        high = np.flatnonzero(high_rows)
+        return _Problem(
+            np.concatenate([a_pairs, self._eye[low], -self._eye[high]], axis=0),
+            np.concatenate(
+                [
+                    b_pairs,
+                    -gain[low] * (lower[low] - margin),
+                    -gain[high] * (upper[high] - margin),
+                ]
+            ),
+        )
+
+    # ------------------------------------------------------------ filter
+    def filter(
+        self,
+        q: npt.ArrayLike,
+        qd_desired: npt.ArrayLike,
+        qd_previous: npt.ArrayLike,
+        rows: PairRows,
+    ) -> SafetyResult:
+        """The command closest to ``qd_desired`` that keeps every constraint.
+
+        Args:
+            q: Measured joint positions [rad], shape (n,).
+            qd_desired: The strategy's command [rad/s], shape (n,), finite.
+            qd_previous: The previous command sent (the guard's
+                ``previous``) [rad/s], shape (n,).
+            rows: The pairs closer than :attr:`row_distance` at ``q``
+                (:func:`rows_from_scene`, :func:`rows_from_self`,
+                :func:`stack`).
+
+        Returns:
+            The command and what the layer did.
+
+        Raises:
+            ValueError: On a shape mismatch or a non-finite input.
+        """
+        self.cycles += 1
+        q_now = np.asarray(q, dtype=np.float64)
+        desired = np.asarray(qd_desired, dtype=np.float64)
+        previous = np.asarray(qd_previous, dtype=np.float64)
+        n = self.n
+        if (
+            q_now.shape != (n,)
+            or desired.shape != (n,)
+            or previous.shape != (n,)
+            or rows.gradient.shape[1:] != (n,)
+        ):
+            msg = f"q, qd_desired, qd_previous must be ({n},), rows (P, {n})"
+            raise ValueError(msg)
+        if not (
+            np.isfinite(desired).all()
+            and np.isfinite(previous).all()
+            and np.isfinite(q_now).all()
+        ):
+            msg = "q, qd_desired and qd_previous must be finite"
+            raise ValueError(msg)
+        previous = np.minimum(np.maximum(previous, -self.qd_max), self.qd_max)
+        d_min = float(rows.d.min()) if rows.d.size else math.inf
+        capped = rows.d[rows.capped]
+        cap = self.speed_cap(float(capped.min())) if capped.size else self._cap_top
+        if cap < self._cap_top:
+            self.capped_cycles += 1
+        v = np.minimum(self.qd_max, cap)
+        problem = self._problem(q_now, rows)
+        # 1. Fast path: the guard's exact tests and every damper.
+        if (
+            float(np.max(np.abs(desired) / v)) <= 1.0
+            and float(np.max(np.abs(desired - previous) / self._dqd)) <= 1.0
+            and (not problem.b.size or bool(np.all(problem.A @ desired >= problem.b)))
+        ):
+            self._was_infeasible = False
+            return SafetyResult(
+                desired.copy(),
+                False,
+                False,
+                0.0,
+                self._count_active(problem, desired),
+                cap,
+                d_min,
+            )
+        self.modified_cycles += 1
+        # The box (2): [-v, v] clipped into the acceleration window.
+        floor, ceiling = previous - self._dqd_inner, previous + self._dqd_inner
+        lo = np.minimum(np.maximum(-v, floor), ceiling)
+        hi = np.minimum(np.maximum(v, floor), ceiling)
+        qd, slack = self._solve(desired, lo, hi, problem)
+        infeasible = slack is not None
+        slack_max = 0.0
+        if infeasible:
+            self.infeasible_cycles += 1
+            if not self._was_infeasible:
+                self.infeasible_episodes += 1
+            slack_max = float(max(0.0, float(np.max(problem.b - problem.A @ qd))))
+            self.slack_max = max(self.slack_max, slack_max)
+        self._was_infeasible = infeasible
+        return SafetyResult(
+            qd, True, infeasible, slack_max, self._count_active(problem, qd), cap, d_min
+        )
+
+    @staticmethod
+    def _count_active(problem: _Problem, qd: Vector) -> int:
+        if not problem.b.size:
+            return 0
+        return int(np.count_nonzero(problem.A @ qd - problem.b <= _ACTIVE_TOL))
+
+    def _solve(
+        self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
+    ) -> tuple[Vector, Vector | None]:
+        """(1)-(4) on the box; returns ``qd`` and the slack (None: feasible)."""
+        free = hi > lo
+        x = np.minimum(np.maximum(desired, lo), hi)
+        a_mat, b = problem
+        if not b.size:
+            # Only the box: the W-weighted projection is the clip.
+            return x, None
+        if free.all():
+            a_free, b_free = a_mat, b
+            w, lo_f, hi_f, des_f = self._weights, lo, hi, desired
+            box_rows = self._box_rows
+        elif not free.any():
+            # Every joint decelerates at its bound: nothing to choose.
+            violated = bool(np.any(a_mat @ x < b - _CHECK_TOL))
+            return x, (np.maximum(b - a_mat @ x, 0.0) if violated else None)
+        else:
+            fixed = ~free
+            a_free = a_mat[:, free]
+            b_free = b - a_mat[:, fixed] @ x[fixed]
+            w, lo_f, hi_f, des_f = (
+                self._weights[free],
+                lo[free],
+                hi[free],
+                desired[free],
+            )
+            k = int(free.sum())
+            eye = np.eye(k)
+            box_rows = np.hstack([eye, -eye])
+        k = des_f.shape[0]
+        # quadprog: min 1/2 x^T H x - a^T x  s.t.  C^T x >= c.
+        c_mat = np.hstack([box_rows, a_free.T])
+        c_vec = np.concatenate([lo_f, -hi_f, b_free])
+        try:
+            x_f = quadprog.solve_qp(np.diag(w), w * des_f, c_mat, c_vec, 0)[0]
+            x_f = np.minimum(np.maximum(x_f, lo_f), hi_f)
+            if np.all(a_free @ x_f >= b_free - _CHECK_TOL):
+                x[free] = x_f
+                return x, None
+        except ValueError:
+            pass  # inconsistent: the dampers cannot all hold in the box
+        # 3. Slack: z = [x_f; s], row + s >= bound, s >= 0, box hard.
+        r = b_free.shape[0]
+        weight = self.params.slack_weight
+        hessian = np.diag(np.concatenate([w, np.full(r, weight)]))
+        linear = np.concatenate([w * des_f, np.zeros(r)])
+        eye_r = np.eye(r)
+        c_slack = np.zeros((k + r, 2 * k + 2 * r))
+        c_slack[:k, : 2 * k] = box_rows
+        c_slack[k:, 2 * k : 2 * k + r] = eye_r
+        c_slack[:k, 2 * k + r :] = a_free.T
+        c_slack[k:, 2 * k + r :] = eye_r
+        c_vec = np.concatenate([lo_f, -hi_f, np.zeros(r), b_free])
+        try:
+            z = quadprog.solve_qp(hessian, linear, c_slack, c_vec, 0)[0]
+        except ValueError:
+            # Feasible by construction (s is unbounded above); a numerical
+            # breakdown keeps the box point, which the hard limits allow.
+            return x, np.maximum(b - a_mat @ x, 0.0)
+        x[free] = np.minimum(np.maximum(z[:k], lo_f), hi_f)
+        return x, np.maximum(b - a_mat @ x, 0.0)
+
+    def summary(self) -> dict[str, float | int]:
+        """The counters, for a run's summary."""
+        return {
+            "safety_cycles": self.cycles,
+            "safety_modified_cycles": self.modified_cycles,
+            "safety_infeasible_cycles": self.infeasible_cycles,
+            "safety_infeasible_episodes": self.infeasible_episodes,
+            "safety_capped_cycles": self.capped_cycles,
+            "safety_slack_max": self.slack_max,
+        }

@@ -1,0 +1,124 @@
+"""Cost of the safety layer per cycle (``-m bench``; excluded by default).
+
+Run: ``.venv/bin/python -m pytest tests/bench/test_safety_layer.py -m bench -s
+-p no:cacheprovider``. UR5e at the scenarios' ``q0``; spheres around the arm,
+closing at 0.3 m/s, placed (seeded) until exactly ``P`` capsule pairs lie
+within the damper's influence distance; the strategy's command is full speed
+toward them, so the QP runs every cycle (no fast path). Timed per cycle:
+:meth:`SafetyLayer.filter` alone, and :func:`rows_from_scene` plus
+``filter`` (what the layer adds to a step whose scene is already computed).
+Figures are medians and p99 of per-cycle wall time [us]; the VM is noisy, so
+compare within one run. Writes ``bench-results/safety.json``.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from controller.geometry import DistanceScene, compute_scene
+from controller.model import RobotModel
+from controller.safety import SafetyLayer, SafetyResult, rows_from_scene
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
+
+CYCLES = 3000
+WARMUP = 200
+DT = 0.002
+Q0 = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
+OUT = Path(__file__).resolve().parents[2] / "bench-results" / "safety.json"
+
+
+def _scene(model: RobotModel, layer: SafetyLayer, pairs: int) -> DistanceScene:
+    """Spheres near the arm until exactly ``pairs`` pairs are within ``d_i``."""
+    model.update(Q0)
+    seg = model.capsule_segments()
+    rng = np.random.default_rng(pairs)
+    obstacles: list[Obstacle] = []
+    while True:
+        k = int(rng.integers(len(seg.radius)))
+        on_axis = seg.p0[k] + rng.uniform() * seg.d_l[k]
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        gap = rng.uniform(layer.d_safe + 0.01, layer.d_influence)
+        centre = on_axis + direction * (seg.radius[k] + 0.05 + gap)
+        velocity = -0.3 * direction
+        candidate = Obstacle(
+            len(obstacles),
+            Shape.SPHERE,
+            (float(centre[0]), float(centre[1]), float(centre[2])),
+            size=(0.05,),
+            velocity=(float(velocity[0]), float(velocity[1]), float(velocity[2])),
+        )
+        scene = compute_scene(model, [*obstacles, candidate])
+        count = int(np.count_nonzero(scene.d < layer.d_influence))
+        if scene.d_min < layer.d_safe or count > pairs:
+            continue
+        obstacles.append(candidate)
+        if count == pairs:
+            return scene
+
+
+def _time(pairs: int) -> dict[str, Any]:
+    model = RobotModel.from_description(UR5E)
+    layer = SafetyLayer(UR5E.qd_max, UR5E.qdd_max, UR5E.q_min, UR5E.q_max, DT)
+    scene = _scene(model, layer, pairs)
+    rows = rows_from_scene(scene, layer.row_distance)
+    # Full speed toward the obstacles: minus the sum of the rows' gradients.
+    push = -rows.gradient[rows.d < layer.d_influence].sum(axis=0)
+    desired = np.clip(push / np.abs(push).max() * np.pi, -np.pi, np.pi)
+    previous = desired.copy()
+    filter_only = np.empty(CYCLES)
+    with_rows = np.empty(CYCLES)
+    result: SafetyResult | None = None
+    for k in range(CYCLES):
+        start = time.perf_counter_ns()
+        result = layer.filter(Q0, desired, previous, rows)
+        filter_only[k] = time.perf_counter_ns() - start
+        start = time.perf_counter_ns()
+        layer.filter(Q0, desired, previous, rows_from_scene(scene, layer.row_distance))
+        with_rows[k] = time.perf_counter_ns() - start
+    assert result is not None
+    a = filter_only[WARMUP:] / 1e3
+    b = with_rows[WARMUP:] / 1e3
+    return {
+        "pairs_within_d_i": int(np.count_nonzero(rows.d < layer.d_influence)),
+        "rows": int(rows.d.size),
+        "active_at_solution": result.active,
+        "modified": result.modified,
+        "infeasible": result.infeasible,
+        "speed_cap_rad_s": result.speed_cap,
+        "filter_p50_us": float(np.median(a)),
+        "filter_p99_us": float(np.percentile(a, 99)),
+        "rows_and_filter_p50_us": float(np.median(b)),
+        "rows_and_filter_p99_us": float(np.percentile(b, 99)),
+    }
+
+
+@pytest.mark.bench
+def test_safety_layer_cost() -> None:
+    gc.collect()
+    out: dict[str, Any] = {}
+    lines = [f"safety layer, UR5e, {CYCLES} cycles [µs] (filter | rows + filter):"]
+    for pairs in (4, 16):
+        r = _time(pairs)
+        out[str(pairs)] = r
+        lines.append(
+            f"  {pairs:2d} pairs ({r['rows']} rows, {r['active_at_solution']} active,"
+            f" infeasible {r['infeasible']}): median {r['filter_p50_us']:6.1f}"
+            f"  p99 {r['filter_p99_us']:6.1f}  | median"
+            f" {r['rows_and_filter_p50_us']:6.1f}"
+            f"  p99 {r['rows_and_filter_p99_us']:6.1f}"
+        )
+        assert r["modified"]
+        assert r["filter_p50_us"] < 1000.0  # a gross regression, not the budget
+    print("\n" + "\n".join(lines))
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps({"safety_layer": out}, indent=2) + "\n")
+    print(f"wrote {OUT}")

@@ -1,0 +1,618 @@
+"""The safety layer (controller.safety): constraints, one-step safety, least violation.
+
+The references are written here from the formulas of the module docstring
+(box, dampers, cap), and the one-step check recomputes the distances with
+the scene builder at ``q + qd dt`` (exact kinematics, obstacles moved by
+their velocity), not with the layer's linearisation.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller.command_guard import CommandGuard, GuardVerdict
+from controller.geometry import SceneBuilder, compute_scene
+from controller.model import RobotModel
+from controller.safety import (
+    PairRows,
+    SafetyLayer,
+    SafetyParams,
+    rows_from_scene,
+    rows_from_self,
+    stack,
+)
+from controller.self_collision import SelfCollision, self_obstacle_id
+from protocol.process.config import ConfigError
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import IIWA7, UR5E, RobotDescription, get_description
+from tests.unit.controller.controller_cases import Array
+
+DT = 0.002
+TOL = 1e-9
+ONE_STEP_EPS = 2e-5
+"""[m] the exact one-step distance may fall below ``d_s`` by second-order terms."""
+ROBOTS = ("ur5e", "iiwa7")
+EXAMPLES = settings(max_examples=25)
+D_SAFE = SafetyParams().d_safe
+_TRIES = 20
+
+
+@lru_cache(maxsize=4)
+def _model(name: str) -> RobotModel:
+    return RobotModel.from_description(get_description(name))
+
+
+@lru_cache(maxsize=4)
+def _self_collision(name: str) -> SelfCollision:
+    return SelfCollision.for_model(_model(name))
+
+
+def _layer(desc: RobotDescription, params: SafetyParams | None = None) -> SafetyLayer:
+    return SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT, params)
+
+
+def _vec3(a: Array) -> tuple[float, float, float]:
+    return float(a[0]), float(a[1]), float(a[2])
+
+
+# ------------------------------------------------------------ references
+def _box(layer: SafetyLayer, prev: Array, cap: float) -> tuple[Array, Array]:
+    """Speed interval meets the acceleration window; else the window's near end."""
+    v = np.minimum(layer.qd_max, cap)
+    a = layer.qdd_max * DT
+    prev = np.clip(prev, -layer.qd_max, layer.qd_max)
+    lo = np.maximum(-v, prev - a)
+    hi = np.minimum(v, prev + a)
+    below = prev + a < -v  # the window lies under the speed interval
+    above = prev - a > v
+    lo = np.where(below, prev + a, np.where(above, prev - a, lo))
+    hi = np.where(below, prev + a, np.where(above, prev - a, hi))
+    return lo, hi
+
+
+def _cap(layer: SafetyLayer, rows: PairRows) -> float:
+    p = layer.params
+    top = float(layer.qd_max.max())
+    if not rows.capped.any():
+        return top
+    d = float(rows.d[rows.capped].min())
+    ramp = min(max((d - p.d_safe) / (p.cap_distance - p.d_safe), 0.0), 1.0)
+    return p.cap_min + (top - p.cap_min) * ramp
+
+
+def _damper_margins(layer: SafetyLayer, q: Array, qd: Array, rows: PairRows) -> Array:
+    """``d_dot - bound`` of every damper row (obstacle, self, joint limits)."""
+    p = layer.params
+    near = rows.d < layer.d_influence
+    d_dot = rows.gradient[near] @ qd + rows.drift[near]
+    span = layer.d_influence - p.d_safe
+    pairs = d_dot + layer.xi * (rows.d[near] - p.d_safe) / span
+    out = [pairs]
+    for margin, rate in ((q - layer.q_min, qd), (layer.q_max - q, -qd)):
+        inside = margin < layer.joint_influence
+        rho = layer.joint_influence[inside] - p.joint_margin
+        bound = -layer.joint_xi[inside] * (margin[inside] - p.joint_margin) / rho
+        out.append(rate[inside] - bound)
+    return np.concatenate(out)
+
+
+def _safe(layer: SafetyLayer, q: Array, qd: Array, prev: Array, rows: PairRows) -> bool:
+    """Whether ``qd`` satisfies everything exactly (no tolerance)."""
+    v = np.minimum(layer.qd_max, _cap(layer, rows))
+    return bool(
+        np.all(np.abs(qd) <= v)
+        and np.all(np.abs(qd - prev) <= layer.qdd_max * DT)
+        and np.all(_damper_margins(layer, q, qd, rows) >= 0.0)
+    )
+
+
+# ------------------------------------------------------------ scenes
+@st.composite
+def _situation(
+    draw: st.DrawFn, names: tuple[str, ...] = ROBOTS, speed_max: float = 0.5
+) -> tuple[str, Array, list[Obstacle], Array, Array]:
+    """Robot, ``q``, spheres near random capsules, desired and previous commands.
+
+    The start is clear: no self or obstacle distance under ``d_s`` (the
+    configuration and each sphere are drawn again until so); obstacles close
+    in at up to ``speed_max``. The previous command is rest, random, or
+    within one step of the desired one.
+    """
+    name = draw(st.sampled_from(names))
+    desc = get_description(name)
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    lo = np.maximum(np.array(desc.q_min), -math.pi)
+    hi = np.minimum(np.array(desc.q_max), math.pi)
+    model = _model(name)
+    for _ in range(_TRIES):
+        q = rng.uniform(lo, hi)
+        model.update(q)
+        if _self_collision(name).scene().d_min >= D_SAFE:
+            break
+    seg = model.capsule_segments()
+    obstacles: list[Obstacle] = []
+    for i in range(draw(st.integers(1, 4))):
+        for _ in range(_TRIES):
+            k = int(rng.integers(len(seg.radius)))
+            on_axis = seg.p0[k] + rng.uniform() * seg.d_l[k]
+            direction = rng.normal(size=3)
+            direction /= np.linalg.norm(direction)
+            radius = float(rng.uniform(0.03, 0.1))
+            gap = D_SAFE + (0.2 - D_SAFE) * float(rng.uniform()) ** 3
+            centre = on_axis + direction * (seg.radius[k] + radius + gap)
+            velocity = rng.normal(size=3)
+            velocity *= rng.uniform(0.0, speed_max) / np.linalg.norm(velocity)
+            obstacle = Obstacle(
+                i,
+                Shape.SPHERE,
+                _vec3(centre),
+                size=(radius,),
+                velocity=_vec3(velocity),
+            )
+            if compute_scene(model, [obstacle]).d_min >= D_SAFE:
+                obstacles.append(obstacle)
+                break
+    qd_max = np.array(desc.qd_max)
+    desired = rng.uniform(-qd_max, qd_max) * draw(st.sampled_from([0.05, 0.5, 1.0]))
+    step = np.array(desc.qdd_max) * DT
+    prev = draw(
+        st.sampled_from(
+            [
+                np.zeros(desc.dof),
+                rng.uniform(-qd_max, qd_max) * 0.3,
+                desired + rng.uniform(-step, step) * 0.9,
+            ]
+        )
+    )
+    return name, q, obstacles, desired, np.clip(prev, -qd_max, qd_max)
+
+
+def _rows(name: str, q: Array, obstacles: list[Obstacle], reach: float) -> PairRows:
+    model = _model(name)
+    model.update(q)
+    scene = compute_scene(model, obstacles)
+    return stack(
+        rows_from_scene(scene, reach),
+        rows_from_self(_self_collision(name).scene(), reach),
+    )
+
+
+def _distances(name: str, q: Array, obstacles: list[Obstacle]) -> Array:
+    """Every obstacle and self distance at ``q`` [m] (exact kinematics)."""
+    model = _model(name)
+    model.update(q)
+    return np.concatenate(
+        [compute_scene(model, obstacles).d, _self_collision(name).scene().d]
+    )
+
+
+def _moved(obstacles: list[Obstacle], dt: float) -> list[Obstacle]:
+    out = []
+    for o in obstacles:
+        p = np.array(o.position) + dt * np.array(o.velocity)
+        out.append(
+            Obstacle(
+                o.id,
+                o.shape,
+                _vec3(p),
+                size=o.size,
+                velocity=o.velocity,
+            )
+        )
+    return out
+
+
+# ------------------------------------------------------------ properties
+@EXAMPLES
+@given(_situation())
+def test_every_hard_constraint_holds_and_every_damper_when_feasible(
+    case: tuple[str, Array, list[Obstacle], Array, Array],
+) -> None:
+    name, q, obstacles, desired, prev = case
+    desc = get_description(name)
+    layer = _layer(desc)
+    rows = _rows(name, q, obstacles, layer.row_distance)
+    result = layer.filter(q, desired, prev, rows)
+    cap = _cap(layer, rows)
+    assert result.speed_cap == pytest.approx(cap, abs=1e-12)
+    lo, hi = _box(layer, prev, cap)
+    assert np.all(result.qd >= lo - TOL)
+    assert np.all(result.qd <= hi + TOL)
+    if not result.infeasible:
+        assert result.slack_max == 0.0
+        assert np.all(_damper_margins(layer, q, result.qd, rows) >= -TOL)
+    # What the layer returns, the guard lets through unchanged.
+    guard = CommandGuard(desc.qd_max, desc.qdd_max, DT)
+    guard.reset(prev)
+    sent, verdict = guard(result.qd)
+    assert verdict is GuardVerdict.PASSED
+    assert np.array_equal(sent, result.qd)
+
+
+@EXAMPLES
+@given(_situation())
+def test_one_step_with_exact_kinematics_keeps_d_safe(
+    case: tuple[str, Array, list[Obstacle], Array, Array],
+) -> None:
+    name, q, obstacles, desired, prev = case
+    layer = _layer(get_description(name))
+    rows = _rows(name, q, obstacles, layer.row_distance)
+    result = layer.filter(q, desired, prev, rows)
+    if result.infeasible:
+        return
+    before = _distances(name, q, obstacles)
+    after = _distances(name, q + DT * result.qd, _moved(obstacles, DT))
+    kept = before >= layer.d_safe
+    assert np.all(after[kept] >= layer.d_safe - ONE_STEP_EPS)
+
+
+@EXAMPLES
+@given(_situation())
+def test_a_command_that_satisfies_everything_comes_back_unchanged(
+    case: tuple[str, Array, list[Obstacle], Array, Array],
+) -> None:
+    name, q, obstacles, desired, prev = case
+    layer = _layer(get_description(name))
+    rows = _rows(name, q, obstacles, layer.row_distance)
+    first = layer.filter(q, desired, prev, rows)
+    # Fed back, the layer's own output is (nearly) a fixed point; whenever a
+    # command satisfies everything exactly it returns bit for bit.
+    for command in (desired, first.qd, 0.5 * (first.qd + prev)):
+        result = layer.filter(q, command, prev, rows)
+        if _safe(layer, q, command, prev, rows):
+            assert not result.modified
+            assert np.array_equal(result.qd, command)
+        else:
+            assert result.modified
+    if not first.infeasible:
+        # (Not with slack: the penalty moves a point that violates further.)
+        again = layer.filter(q, first.qd, prev, rows)
+        assert np.allclose(again.qd, first.qd, atol=1e-9)
+
+
+@EXAMPLES
+@given(_situation(), st.integers(0, 2**32 - 1))
+def test_output_is_continuous_in_the_command(
+    case: tuple[str, Array, list[Obstacle], Array, Array], seed: int
+) -> None:
+    name, q, obstacles, desired, prev = case
+    layer = _layer(get_description(name))
+    rows = _rows(name, q, obstacles, layer.row_distance)
+    step = np.random.default_rng(seed).normal(size=desired.shape)
+    step *= 1e-4 / np.linalg.norm(step)
+    a = layer.filter(q, desired, prev, rows)
+    b = layer.filter(q, desired + step, prev, rows)
+    # A W-projection is non-expansive; a switch between the hard and the
+    # slack problem adds at most the penalty's bias.
+    assert np.linalg.norm(b.qd - a.qd) <= 1e-4 + 1e-6
+
+
+def test_a_safe_command_is_returned_without_a_solver() -> None:
+    model = _model("ur5e")
+    q = np.array(UR5E.home_q)
+    model.update(q)
+    seg = model.capsule_segments()
+    centre = seg.p1[2] + np.array([0.0, 0.0, seg.radius[2] + 0.05 + 0.1])
+    obstacle = Obstacle(0, Shape.SPHERE, _vec3(centre), size=(0.05,))
+    layer = _layer(UR5E)
+    rows = rows_from_scene(compute_scene(model, [obstacle]), layer.row_distance)
+    assert rows.d.size
+    desired = np.full(6, 0.01)
+    result = layer.filter(q, desired, desired, rows)
+    assert not result.modified
+    assert result.qd is not desired
+    assert np.array_equal(result.qd, desired)
+    assert layer.modified_cycles == 0
+
+
+# ------------------------------------------------------------ infeasible
+def _closing(name: str, gap: float, speed: float) -> tuple[Array, list[Obstacle]]:
+    """A sphere ``gap`` off the flange capsule, closing at ``speed`` (normal)."""
+    desc = get_description(name)
+    q = np.array(desc.home_q)
+    model = _model(name)
+    model.update(q)
+    seg = model.capsule_segments()
+    k = len(seg.radius) - 1
+    outward = np.cross(seg.d_l[k], [0.0, 0.0, 1.0])
+    if np.linalg.norm(outward) < 1e-6:
+        outward = np.cross(seg.d_l[k], [1.0, 0.0, 0.0])
+    outward /= np.linalg.norm(outward)
+    tip = seg.p1[k]
+    centre = tip + outward * (seg.radius[k] + 0.05 + gap)
+    velocity = -speed * outward
+    return q, [
+        Obstacle(
+            0,
+            Shape.SPHERE,
+            _vec3(centre),
+            size=(0.05,),
+            velocity=_vec3(velocity),
+        )
+    ]
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_infeasible_cycles_give_the_least_violating_command_and_are_counted(
+    name: str,
+) -> None:
+    desc = get_description(name)
+    layer = _layer(desc)
+    q, obstacles = _closing(name, gap=0.021, speed=0.5)
+    rows = _rows(name, q, obstacles, layer.row_distance)
+    n = desc.dof
+    desired = np.zeros(n)
+    result = layer.filter(q, desired, np.zeros(n), rows)
+    assert result.infeasible and result.modified
+    assert result.slack_max > 0.0
+    assert (layer.infeasible_cycles, layer.infeasible_episodes) == (1, 1)
+    lo, hi = _box(layer, np.zeros(n), result.speed_cap)
+    assert np.all(result.qd >= lo - TOL)
+    assert np.all(result.qd <= hi + TOL)
+    # Optimality of 1/2 |qd - desired|^2 + w/2 |violation|^2 on the box (KKT):
+    # the gradient points out of the box wherever a joint sits on an edge.
+    w = layer.params.slack_weight
+    margins = _damper_margins(layer, q, result.qd, rows)
+    violation = np.maximum(-margins, 0.0)
+    assert result.slack_max == pytest.approx(float(violation.max()), abs=1e-12)
+    near = rows.d < layer.d_influence
+    gradient = (result.qd - desired) - w * rows.gradient[near].T @ violation[
+        : near.sum()
+    ]
+    scale = 1.0 + w * float(np.abs(rows.gradient).sum() * violation.max())
+    at_lo = result.qd <= lo + 1e-12
+    at_hi = result.qd >= hi - 1e-12
+    inside = ~(at_lo | at_hi)
+    assert np.all(np.abs(gradient[inside]) <= 1e-7 * scale)
+    assert np.all(gradient[at_lo] >= -1e-7 * scale)
+    assert np.all(gradient[at_hi] <= 1e-7 * scale)
+    # No point of the box violates less (up to the penalty's bias).
+    total = float(violation @ violation)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        other = rng.uniform(lo, hi)
+        worse = np.maximum(-_damper_margins(layer, q, other, rows), 0.0)
+        assert total <= float(worse @ worse) + 1e-5
+    # The same situation again: one episode, two cycles; a feasible cycle ends it.
+    layer.filter(q, desired, result.qd, rows)
+    assert (layer.infeasible_cycles, layer.infeasible_episodes) == (2, 1)
+    layer.filter(q, desired, result.qd, PairRows.empty(n))
+    layer.filter(q, desired, np.zeros(n), rows)
+    assert (layer.infeasible_cycles, layer.infeasible_episodes) == (3, 2)
+    assert layer.cycles == 4
+
+
+# ------------------------------------------------------------ the cap
+@pytest.mark.parametrize("name", ROBOTS)
+def test_the_cap_holds_near_an_obstacle_and_is_reached_at_the_deceleration_bound(
+    name: str,
+) -> None:
+    desc = get_description(name)
+    layer = _layer(desc)
+    q, obstacles = _closing(name, gap=0.06, speed=0.0)
+    rows = _rows(name, q, obstacles, layer.row_distance)
+    cap = _cap(layer, rows)
+    assert cap < max(desc.qd_max)
+    qd_max = np.array(desc.qd_max)
+    full = qd_max * np.where(np.arange(desc.dof) % 2 == 0, 1.0, -1.0)
+    # From rest: never above the cap.
+    result = layer.filter(q, full, np.zeros(desc.dof), rows)
+    assert np.all(np.abs(result.qd) <= np.minimum(qd_max, cap) + 1e-12)
+    # From full speed: decelerate at the bound until under the cap.
+    prev = full.copy()
+    a = np.array(desc.qdd_max) * DT
+    guard = CommandGuard(desc.qd_max, desc.qdd_max, DT)
+    guard.reset(prev)
+    for _ in range(1000):
+        result = layer.filter(q, full, prev, rows)
+        over = np.abs(prev) - a > np.minimum(qd_max, cap)
+        expected = prev - np.sign(prev) * a
+        assert np.allclose(result.qd[over], expected[over], atol=1e-12)
+        sent, verdict = guard(result.qd)
+        assert verdict is GuardVerdict.PASSED
+        prev = sent.copy()
+        if not over.any():
+            break
+    assert np.all(np.abs(prev) <= np.minimum(qd_max, cap) + 1e-12)
+
+
+def test_the_cap_forbids_the_whirl_of_the_issue() -> None:
+    """clik_repulsive's base went to pi rad/s from 0.137 m (activation 0.08)."""
+    layer = _layer(UR5E)
+    assert layer.speed_cap(0.137) == pytest.approx(1.60, abs=0.01)
+    assert layer.speed_cap(0.06) == pytest.approx(0.88, abs=0.01)
+    assert layer.speed_cap(layer.d_safe) == layer.params.cap_min
+    assert layer.speed_cap(layer.params.cap_distance) == math.pi
+    assert layer.speed_cap(0.137) < 0.6 * math.pi
+
+
+# ------------------------------------------------------------ derivation
+def test_gain_and_influence_follow_from_the_acceleration_limits() -> None:
+    ur = _layer(UR5E)
+    assert ur.a_brake == pytest.approx(8.0)
+    assert ur.d_influence == pytest.approx(0.15)
+    assert ur.xi == pytest.approx(math.sqrt(8.0 * 0.13))
+    iiwa = _layer(IIWA7)
+    assert iiwa.a_brake == pytest.approx(0.2 * 5.44)
+    assert iiwa.d_influence == pytest.approx(0.02 + 0.25 / (0.2 * 5.44))
+    assert iiwa.xi == pytest.approx(0.5)
+    for layer in (ur, iiwa):
+        span = layer.d_influence - layer.d_safe
+        assert layer.xi**2 / span <= layer.a_brake * (1 + 1e-12)
+        assert layer.xi >= layer.params.design_speed * (1 - 1e-12)
+        assert layer.xi * DT / span < 0.02
+        assert np.all(layer.joint_xi >= layer.qd_max * (1 - 1e-12))
+        assert np.allclose(
+            layer.joint_xi**2 / (layer.joint_influence - layer.params.joint_margin),
+            layer.qdd_max,
+        )
+        assert layer.row_distance == max(layer.d_influence, layer.params.cap_distance)
+    given_xi = _layer(UR5E, SafetyParams(xi=2.0))
+    assert given_xi.xi == 2.0
+    assert given_xi.d_influence == pytest.approx(0.02 + 4.0 / 8.0)
+
+
+def test_invalid_parameters_are_refused() -> None:
+    with pytest.raises(ConfigError, match="d_influence"):
+        SafetyParams(d_influence=0.01)
+    with pytest.raises(ConfigError, match="cap_min"):
+        SafetyParams(cap_min=0.0)
+    with pytest.raises(ConfigError, match="xi"):
+        SafetyParams(xi=math.inf)
+    with pytest.raises(ValueError, match="one step"):
+        SafetyLayer(UR5E.qd_max, UR5E.qdd_max, UR5E.q_min, UR5E.q_max, 1.0)
+    with pytest.raises(ValueError, match="joint_weights"):
+        _layer(UR5E, SafetyParams(joint_weights=(1.0, 2.0)))
+    layer = _layer(UR5E)
+    with pytest.raises(ValueError, match="finite"):
+        layer.filter(np.zeros(6), np.full(6, math.nan), np.zeros(6), PairRows.empty(6))
+    with pytest.raises(ValueError, match="must be"):
+        layer.filter(np.zeros(6), np.zeros(7), np.zeros(6), PairRows.empty(6))
+
+
+# ------------------------------------------------------------ the rows
+@pytest.mark.parametrize("name", ROBOTS)
+def test_rows_are_the_distance_rates(name: str) -> None:
+    """gradient = normal^T J_p (the pair's Jacobian), drift = -normal . v_obstacle,
+    and a finite difference of the exact distance in q."""
+    q, obstacles = _closing(name, gap=0.05, speed=0.3)
+    model = _model(name)
+    model.update(q)
+    scene = compute_scene(model, obstacles)
+    rows = rows_from_scene(scene, 0.3)
+    index = np.flatnonzero(scene.d < 0.3)
+    assert rows.d.size == index.size > 0
+    for row, i in enumerate(index.tolist()):
+        pair = scene[i]
+        assert np.allclose(rows.gradient[row], pair.normal @ pair.J_p, atol=1e-12)
+        assert rows.drift[row] == pytest.approx(-pair.normal @ pair.obstacle_velocity)
+        assert rows.obstacle[row] == pair.obstacle_id
+        assert rows.capsule[row] == pair.capsule_index
+    assert rows.capped.all()
+    h = 1e-7
+    closest = int(np.argmin(rows.d))
+    for j in range(model.n):
+        step = np.zeros(model.n)
+        step[j] = h
+        model.update(q + step)
+        plus = compute_scene(model, obstacles).d[index[closest]]
+        model.update(q - step)
+        minus = compute_scene(model, obstacles).d[index[closest]]
+        assert (plus - minus) / (2 * h) == pytest.approx(
+            rows.gradient[closest, j], abs=1e-6
+        )
+
+
+def test_self_rows_have_both_sides_moving_and_no_drift() -> None:
+    model = _model("ur5e")
+    q = np.array([0.0, -1.9, 2.6, -1.57, -1.57, 0.0])
+    model.update(q)
+    scene = _self_collision("ur5e").scene()
+    rows = rows_from_self(scene, 0.5)
+    index = np.flatnonzero(scene.d < 0.5)
+    assert rows.d.size == index.size > 0
+    assert np.array_equal(rows.gradient, scene.gradient_rows(index))
+    assert not rows.drift.any()
+    assert not rows.capped.any()
+    assert list(rows.obstacle) == [self_obstacle_id(int(b)) for b in scene.b[index]]
+    both = stack(rows, PairRows.empty(6))
+    assert both.d.size == rows.d.size
+    with pytest.raises(ValueError, match="joint counts"):
+        stack(rows, PairRows.empty(7))
+    with pytest.raises(ValueError, match="at least one"):
+        stack()
+    # Self rows bind the dampers but not the cap.
+    layer = _layer(UR5E)
+    result = layer.filter(q, np.zeros(6), np.zeros(6), rows)
+    assert result.speed_cap == math.pi
+
+
+def test_joint_limit_dampers_slow_a_joint_toward_its_limit() -> None:
+    layer = _layer(IIWA7)
+    q = np.array(IIWA7.home_q)
+    q[1] = IIWA7.q_max[1] - 0.2  # inside joint 2's influence
+    desired = np.zeros(7)
+    desired[1] = IIWA7.qd_max[1]
+    prev = desired.copy()
+    result = layer.filter(q, desired, prev, PairRows.empty(7))
+    rho = layer.joint_influence[1] - layer.params.joint_margin
+    bound = layer.joint_xi[1] * (0.2 - layer.params.joint_margin) / rho
+    assert result.modified
+    assert result.active == 1
+    assert result.qd[1] == pytest.approx(max(bound, prev[1] - IIWA7.qdd_max[1] * DT))
+
+
+# ------------------------------------------------------------ closed loop
+def _rollout(
+    name: str, q: Array, obstacles: list[Obstacle], steps: int, *, layer_on: bool
+) -> tuple[float, float, SafetyLayer]:
+    """Hold still through the layer (or without it) while the obstacles move.
+
+    Returns the smallest exact distance over the run [m], the largest joint
+    speed commanded [rad/s] and the layer.
+    """
+    desc = get_description(name)
+    layer = _layer(desc)
+    model = _model(name)
+    builder = SceneBuilder(model)
+    self_collision = _self_collision(name)
+    prev = np.zeros(desc.dof)
+    d_min, speed = math.inf, 0.0
+    for _ in range(steps):
+        model.update(q)
+        scene = builder(obstacles)
+        self_scene = self_collision.scene()
+        d_min = min(d_min, scene.d_min, self_scene.d_min)
+        if layer_on:
+            rows = stack(
+                rows_from_scene(scene, layer.row_distance),
+                rows_from_self(self_scene, layer.row_distance),
+            )
+            prev = layer.filter(q, np.zeros(desc.dof), prev, rows).qd
+            speed = max(speed, float(np.abs(prev).max()))
+        q = q + DT * prev
+        obstacles = _moved(obstacles, DT)
+    return d_min, speed, layer
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_an_obstacle_closing_at_the_design_speed_is_kept_at_d_safe(name: str) -> None:
+    q, obstacles = _closing(name, gap=0.2, speed=0.5)
+    d_min, _, layer = _rollout(name, q, obstacles, 400, layer_on=True)
+    assert d_min >= layer.d_safe - ONE_STEP_EPS
+    alone, _, _ = _rollout(name, q, obstacles, 400, layer_on=False)
+    assert alone < 0.0
+
+
+def test_the_issue_s_elbow_case_neither_whirls_nor_touches() -> None:
+    """A sphere (r 0.05 m, 0.15 m/s) along the UR5e elbow's axis, from the
+    issue's q0: without avoidance it touches; the layer keeps d_s, every joint
+    under 1 rad/s (clik_repulsive drove the base at pi rad/s)."""
+    q0 = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+    model = _model("ur5e")
+    model.update(q0)
+    seg = model.capsule_segments()
+    k = model.capsule_names.index("elbow")
+    axis = seg.d_l[k] / np.linalg.norm(seg.d_l[k])
+    centre = seg.p1[k] + axis * (seg.radius[k] + 0.05 + 0.06)
+    velocity = -0.15 * axis
+    obstacles = [
+        Obstacle(
+            0,
+            Shape.SPHERE,
+            _vec3(centre),
+            size=(0.05,),
+            velocity=_vec3(velocity),
+        )
+    ]
+    d_min, speed, layer = _rollout("ur5e", q0, obstacles, 800, layer_on=True)
+    assert d_min >= layer.d_safe - ONE_STEP_EPS
+    assert speed < 1.0
+    alone, _, _ = _rollout("ur5e", q0, obstacles, 800, layer_on=False)
+    assert alone < 0.0
