@@ -17,11 +17,11 @@ limits, and every joint speed and acceleration within bounds:
 References:
     * B. Faverjon, P. Tournassoud, "A local based approach for path planning
       of manipulators with a high number of degrees of freedom", IEEE ICRA
-      1987, pp. 1152-1159, doi:10.1109/ROBOT.1987.1087982: the velocity
-      damper (3), ``d_dot >= -xi (d - d_s) / (d_i - d_s)``.
+      1987: the velocity damper (3), ``d_dot >= -xi (d - d_s) / (d_i -
+      d_s)``.
     * J. Haviland, P. Corke, "NEO: A Novel Expeditious Optimisation Algorithm
-      for Reactive Motion Control of Manipulators", IEEE RA-L 6(2):1043-1050,
-      2021, doi:10.1109/LRA.2021.3056060: the damper inside a QP, with the
+      for Reactive Motion Control of Manipulators", IEEE Robotics and
+      Automation Letters, 2021: the damper inside a QP, with the
       obstacle's own velocity in ``d_dot`` (our ``drift``), and joint limits
       as dampers (4).
     * ISO/TS 15066:2016, "Robots and robotic devices - Collaborative robots",
@@ -105,9 +105,9 @@ ISO 10218-1's reduced speed of 250 mm/s; with ``cap_distance = 0.30`` m the
 UR5e's joints are held to 1.6 rad/s at the 0.137 m where the issue's
 ``clik_repulsive`` whirl began (base at pi rad/s) and to 0.9 rad/s at 0.06 m.
 A joint cap bounds a point's speed by the cap times the sum of its lever
-arms. Rows up to :attr:`SafetyLayer.row_distance` (``max(d_i,
-cap_distance)``) are needed for the cap; only those closer than ``d_i``
-carry a damper.
+arms. The cap needs only the closest obstacle pair: :func:`rows_from_scene`
+adds it when no pair is within ``d_i`` (a row beyond ``d_i`` carries no
+damper).
 
 The box (2): hard, never empty
 ------------------------------
@@ -305,23 +305,28 @@ def rows_from_scene(scene: DistanceScene, d_influence: float) -> PairRows:
 
     Selects on the scene's distances first and builds gradients for those
     pairs only (:func:`~controller.self_collision.distance_gradient_rows`:
-    ``normal . J_p`` without a 3 x n Jacobian per pair).
+    ``normal . J_p`` without a 3 x n Jacobian per pair). When no pair is that
+    close, the closest pair of the scene is the one row: it sets the speed
+    cap (which reaches beyond ``d_i``) and carries no damper.
 
     Args:
         scene: The obstacle scene at the model's current ``q``.
         d_influence: Pairs with ``d < d_influence`` [m] are kept; pass
-            :attr:`SafetyLayer.row_distance` (dampers and the cap).
+            :attr:`SafetyLayer.d_influence` (the value in force).
 
     Returns:
-        The rows, obstacle-major as in the scene; ``capped`` all true.
+        The rows, obstacle-major as in the scene; ``capped`` all true; none
+        for a scene without obstacles.
 
     Raises:
         StaleSceneError: If the model moved on since the scene was computed.
     """
     model = scene.model
+    if not scene.d.size:
+        return PairRows.empty(model.n)
     index = np.flatnonzero(scene.d < d_influence)
     if not index.size:
-        return PairRows.empty(model.n)
+        index = np.array([scene.argmin()], dtype=np.intp)
     if model.generation != scene.generation:
         raise StaleSceneError(scene.generation, model.generation)
     p_robot, _, normal = scene.vectors_of(index)
@@ -343,7 +348,9 @@ def rows_from_self(scene: SelfDistanceScene, d_influence: float) -> PairRows:
 
     Args:
         scene: The self scene at the model's current ``q``.
-        d_influence: Pairs with ``d < d_influence`` [m] are kept.
+        d_influence: Pairs with ``d < d_influence`` [m] are kept; pass
+            :attr:`SafetyLayer.d_influence` (self pairs carry a damper but
+            do not set the cap, so farther rows would only cost).
 
     Returns:
         The rows; ``drift`` zero, ``capped`` all false.
@@ -443,8 +450,6 @@ class SafetyLayer:
         d_influence: ``d_i`` in force [m] (>= ``params.d_influence``).
         xi: Damper gain in force [m/s].
         a_brake: Assumed distance deceleration [m/s^2].
-        row_distance: Pairs closer than this [m] matter (dampers or cap):
-            the distance to pass to :func:`rows_from_scene`.
         joint_influence: ``rho_j`` in force per joint [rad], shape (n,).
         joint_xi: ``xi_j`` per joint [rad/s], shape (n,).
         cycles: Calls of :meth:`filter`.
@@ -513,7 +518,6 @@ class SafetyLayer:
             )
             raise ValueError(msg)
         self._gain = self.xi / span
-        self.row_distance = max(self.d_influence, p.cap_distance)
         self.joint_influence: Vector = np.maximum(
             p.joint_influence, p.joint_margin + self.qd_max**2 / self.qdd_max
         )
@@ -524,7 +528,11 @@ class SafetyLayer:
             self.joint_influence - p.joint_margin
         )
         self._cap_top = float(self.qd_max.max())
-        self._cap_slope = (self._cap_top - p.cap_min) / (p.cap_distance - p.d_safe)
+        # A floor above the fastest joint's limit caps nothing.
+        self._cap_floor = min(p.cap_min, self._cap_top)
+        self._cap_slope = (self._cap_top - self._cap_floor) / (
+            p.cap_distance - p.d_safe
+        )
         self._eye = np.eye(n)
         self._box_rows = np.hstack([self._eye, -self._eye])
         self.cycles = 0
@@ -546,8 +554,8 @@ class SafetyLayer:
         if d >= p.cap_distance:
             return self._cap_top
         if d <= p.d_safe:
-            return p.cap_min
-        return p.cap_min + self._cap_slope * (d - p.d_safe)
+            return self._cap_floor
+        return self._cap_floor + self._cap_slope * (d - p.d_safe)
 
     def _problem(self, q: Vector, rows: PairRows) -> _Problem:
         """Damper rows (3) and (4) in the form ``A qd >= b``."""
@@ -593,9 +601,10 @@ class SafetyLayer:
             qd_desired: The strategy's command [rad/s], shape (n,), finite.
             qd_previous: The previous command sent (the guard's
                 ``previous``) [rad/s], shape (n,).
-            rows: The pairs closer than :attr:`row_distance` at ``q``
-                (:func:`rows_from_scene`, :func:`rows_from_self`,
-                :func:`stack`).
+            rows: The pairs at ``q`` (:func:`rows_from_scene` and
+                :func:`rows_from_self` with :attr:`d_influence`,
+                :func:`stack`); rows at or beyond ``d_influence`` only set
+                the cap.
 
         Returns:
             The command and what the layer did.
@@ -652,8 +661,7 @@ class SafetyLayer:
         floor, ceiling = previous - self._dqd_inner, previous + self._dqd_inner
         lo = np.minimum(np.maximum(-v, floor), ceiling)
         hi = np.minimum(np.maximum(v, floor), ceiling)
-        qd, slack = self._solve(desired, lo, hi, problem)
-        infeasible = slack is not None
+        qd, infeasible = self._solve(desired, lo, hi, problem)
         slack_max = 0.0
         if infeasible:
             self.infeasible_cycles += 1
@@ -674,22 +682,21 @@ class SafetyLayer:
 
     def _solve(
         self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
-    ) -> tuple[Vector, Vector | None]:
-        """(1)-(4) on the box; returns ``qd`` and the slack (None: feasible)."""
+    ) -> tuple[Vector, bool]:
+        """(1)-(4) on the box: ``qd``, and whether slack was needed."""
         free = hi > lo
         x = np.minimum(np.maximum(desired, lo), hi)
         a_mat, b = problem
         if not b.size:
             # Only the box: the W-weighted projection is the clip.
-            return x, None
+            return x, False
         if free.all():
             a_free, b_free = a_mat, b
             w, lo_f, hi_f, des_f = self._weights, lo, hi, desired
             box_rows = self._box_rows
         elif not free.any():
             # Every joint decelerates at its bound: nothing to choose.
-            violated = bool(np.any(a_mat @ x < b - _CHECK_TOL))
-            return x, (np.maximum(b - a_mat @ x, 0.0) if violated else None)
+            return x, bool(np.any(a_mat @ x < b - _CHECK_TOL))
         else:
             fixed = ~free
             a_free = a_mat[:, free]
@@ -712,7 +719,7 @@ class SafetyLayer:
             x_f = np.minimum(np.maximum(x_f, lo_f), hi_f)
             if np.all(a_free @ x_f >= b_free - _CHECK_TOL):
                 x[free] = x_f
-                return x, None
+                return x, False
         except ValueError:
             pass  # inconsistent: the dampers cannot all hold in the box
         # 3. Slack: z = [x_f; s], row + s >= bound, s >= 0, box hard.
@@ -732,9 +739,9 @@ class SafetyLayer:
         except ValueError:
             # Feasible by construction (s is unbounded above); a numerical
             # breakdown keeps the box point, which the hard limits allow.
-            return x, np.maximum(b - a_mat @ x, 0.0)
+            return x, True
         x[free] = np.minimum(np.maximum(z[:k], lo_f), hi_f)
-        return x, np.maximum(b - a_mat @ x, 0.0)
+        return x, True
 
     def summary(self) -> dict[str, float | int]:
         """The counters, for a run's summary."""

@@ -69,7 +69,7 @@ def _time(pairs: int) -> dict[str, Any]:
     model = RobotModel.from_description(UR5E)
     layer = SafetyLayer(UR5E.qd_max, UR5E.qdd_max, UR5E.q_min, UR5E.q_max, DT)
     scene = _scene(model, layer, pairs)
-    rows = rows_from_scene(scene, layer.row_distance)
+    rows = rows_from_scene(scene, layer.d_influence)
     # Full speed toward the obstacles: minus the sum of the rows' gradients.
     push = -rows.gradient[rows.d < layer.d_influence].sum(axis=0)
     desired = np.clip(push / np.abs(push).max() * np.pi, -np.pi, np.pi)
@@ -82,7 +82,7 @@ def _time(pairs: int) -> dict[str, Any]:
         result = layer.filter(Q0, desired, previous, rows)
         filter_only[k] = time.perf_counter_ns() - start
         start = time.perf_counter_ns()
-        layer.filter(Q0, desired, previous, rows_from_scene(scene, layer.row_distance))
+        layer.filter(Q0, desired, previous, rows_from_scene(scene, layer.d_influence))
         with_rows[k] = time.perf_counter_ns() - start
     assert result is not None
     a = filter_only[WARMUP:] / 1e3

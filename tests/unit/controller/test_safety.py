@@ -173,13 +173,17 @@ def _situation(
     return name, q, obstacles, desired, np.clip(prev, -qd_max, qd_max)
 
 
-def _rows(name: str, q: Array, obstacles: list[Obstacle], reach: float) -> PairRows:
+def _rows(
+    name: str, q: Array, obstacles: list[Obstacle], layer: SafetyLayer
+) -> PairRows:
+    """Obstacle and self rows up to the layer's ``d_i``."""
     model = _model(name)
     model.update(q)
     scene = compute_scene(model, obstacles)
+    self_scene = _self_collision(name).scene()
     return stack(
-        rows_from_scene(scene, reach),
-        rows_from_self(_self_collision(name).scene(), reach),
+        rows_from_scene(scene, layer.d_influence),
+        rows_from_self(self_scene, layer.d_influence),
     )
 
 
@@ -217,7 +221,7 @@ def test_every_hard_constraint_holds_and_every_damper_when_feasible(
     name, q, obstacles, desired, prev = case
     desc = get_description(name)
     layer = _layer(desc)
-    rows = _rows(name, q, obstacles, layer.row_distance)
+    rows = _rows(name, q, obstacles, layer)
     result = layer.filter(q, desired, prev, rows)
     cap = _cap(layer, rows)
     assert result.speed_cap == pytest.approx(cap, abs=1e-12)
@@ -242,7 +246,7 @@ def test_one_step_with_exact_kinematics_keeps_d_safe(
 ) -> None:
     name, q, obstacles, desired, prev = case
     layer = _layer(get_description(name))
-    rows = _rows(name, q, obstacles, layer.row_distance)
+    rows = _rows(name, q, obstacles, layer)
     result = layer.filter(q, desired, prev, rows)
     if result.infeasible:
         return
@@ -259,7 +263,7 @@ def test_a_command_that_satisfies_everything_comes_back_unchanged(
 ) -> None:
     name, q, obstacles, desired, prev = case
     layer = _layer(get_description(name))
-    rows = _rows(name, q, obstacles, layer.row_distance)
+    rows = _rows(name, q, obstacles, layer)
     first = layer.filter(q, desired, prev, rows)
     # Fed back, the layer's own output is (nearly) a fixed point; whenever a
     # command satisfies everything exactly it returns bit for bit.
@@ -283,7 +287,7 @@ def test_output_is_continuous_in_the_command(
 ) -> None:
     name, q, obstacles, desired, prev = case
     layer = _layer(get_description(name))
-    rows = _rows(name, q, obstacles, layer.row_distance)
+    rows = _rows(name, q, obstacles, layer)
     step = np.random.default_rng(seed).normal(size=desired.shape)
     step *= 1e-4 / np.linalg.norm(step)
     a = layer.filter(q, desired, prev, rows)
@@ -301,7 +305,7 @@ def test_a_safe_command_is_returned_without_a_solver() -> None:
     centre = seg.p1[2] + np.array([0.0, 0.0, seg.radius[2] + 0.05 + 0.1])
     obstacle = Obstacle(0, Shape.SPHERE, _vec3(centre), size=(0.05,))
     layer = _layer(UR5E)
-    rows = rows_from_scene(compute_scene(model, [obstacle]), layer.row_distance)
+    rows = rows_from_scene(compute_scene(model, [obstacle]), layer.d_influence)
     assert rows.d.size
     desired = np.full(6, 0.01)
     result = layer.filter(q, desired, desired, rows)
@@ -345,7 +349,7 @@ def test_infeasible_cycles_give_the_least_violating_command_and_are_counted(
     desc = get_description(name)
     layer = _layer(desc)
     q, obstacles = _closing(name, gap=0.021, speed=0.5)
-    rows = _rows(name, q, obstacles, layer.row_distance)
+    rows = _rows(name, q, obstacles, layer)
     n = desc.dof
     desired = np.zeros(n)
     result = layer.filter(q, desired, np.zeros(n), rows)
@@ -396,7 +400,7 @@ def test_the_cap_holds_near_an_obstacle_and_is_reached_at_the_deceleration_bound
     desc = get_description(name)
     layer = _layer(desc)
     q, obstacles = _closing(name, gap=0.06, speed=0.0)
-    rows = _rows(name, q, obstacles, layer.row_distance)
+    rows = _rows(name, q, obstacles, layer)
     cap = _cap(layer, rows)
     assert cap < max(desc.qd_max)
     qd_max = np.array(desc.qd_max)
@@ -452,7 +456,6 @@ def test_gain_and_influence_follow_from_the_acceleration_limits() -> None:
             layer.joint_xi**2 / (layer.joint_influence - layer.params.joint_margin),
             layer.qdd_max,
         )
-        assert layer.row_distance == max(layer.d_influence, layer.params.cap_distance)
     given_xi = _layer(UR5E, SafetyParams(xi=2.0))
     assert given_xi.xi == 2.0
     assert given_xi.d_influence == pytest.approx(0.02 + 4.0 / 8.0)
@@ -507,6 +510,52 @@ def test_rows_are_the_distance_rates(name: str) -> None:
         assert (plus - minus) / (2 * h) == pytest.approx(
             rows.gradient[closest, j], abs=1e-6
         )
+
+
+def test_beyond_the_influence_distance_the_closest_pair_still_sets_the_cap() -> None:
+    layer = _layer(UR5E)
+    q, obstacles = _closing("ur5e", gap=0.25, speed=0.0)
+    model = _model("ur5e")
+    model.update(q)
+    scene = compute_scene(model, obstacles)
+    assert layer.d_influence < scene.d_min < layer.params.cap_distance
+    rows = rows_from_scene(scene, layer.d_influence)
+    assert rows.d.tolist() == [scene.d_min]
+    cap = layer.speed_cap(scene.d_min)
+    assert cap < math.pi
+    result = layer.filter(q, np.array(UR5E.qd_max), np.full(6, cap - 0.05), rows)
+    assert result.speed_cap == pytest.approx(cap)
+    assert result.active == 0  # no damper beyond d_i
+    assert np.allclose(result.qd, cap, rtol=0.0, atol=1e-12)
+    assert rows_from_scene(compute_scene(model, []), layer.d_influence).d.size == 0
+
+
+def test_vectors_of_selected_pairs_match_the_whole_scene() -> None:
+    """Spheres, capsules and boxes (coal's normals), degenerate or not."""
+    model = _model("ur5e")
+    model.update(np.array(UR5E.home_q))
+    seg = model.capsule_segments()
+    on_axis = seg.p0[4] + 0.5 * seg.d_l[4]
+    obstacles = [
+        Obstacle(0, Shape.SPHERE, _vec3(on_axis), size=(0.05,)),  # centre on an axis
+        Obstacle(
+            1,
+            Shape.CAPSULE,
+            _vec3(on_axis + np.array([0.0, 0.2, 0.0])),
+            size=(0.04, 0.1),
+        ),
+        Obstacle(
+            2, Shape.BOX, _vec3(on_axis + np.array([0.2, 0.0, 0.0])), size=(0.05,) * 3
+        ),
+    ]
+    index = np.array([3, 4, 8, 12, 17, 20, 23], dtype=np.intp)
+    fresh = compute_scene(model, obstacles).vectors_of(index)
+    whole = compute_scene(model, obstacles)
+    expected = (whole.p_robot[index], whole.p_obstacle[index], whole.normal[index])
+    cached = whole.vectors_of(index)
+    for got, cached_got, want in zip(fresh, cached, expected, strict=True):
+        assert np.allclose(got, want, atol=1e-12)
+        assert np.array_equal(cached_got, want)
 
 
 def test_self_rows_have_both_sides_moving_and_no_drift() -> None:
@@ -571,8 +620,8 @@ def _rollout(
         d_min = min(d_min, scene.d_min, self_scene.d_min)
         if layer_on:
             rows = stack(
-                rows_from_scene(scene, layer.row_distance),
-                rows_from_self(self_scene, layer.row_distance),
+                rows_from_scene(scene, layer.d_influence),
+                rows_from_self(self_scene, layer.d_influence),
             )
             prev = layer.filter(q, np.zeros(desc.dof), prev, rows).qd
             speed = max(speed, float(np.abs(prev).max()))
