@@ -79,14 +79,16 @@ with ``m_j = q_j - q_min_j`` (row ``+e_j``) or ``q_max_j - q_j`` (row
 One step: with ``d' = d + dt d_dot`` the first-order prediction, (3) gives
 ``d' - d_s >= (d - d_s) (1 - xi dt / (d_i - d_s))``: ``d' >= d_s`` whenever
 ``d >= d_s`` and ``xi dt < d_i - d_s`` (checked at construction; 0.016 on the
-UR5e at 500 Hz, so the discrete damper is the continuous one to 2 %). The
+UR5e at 500 Hz: a step closes at most 1.6 % of the gap left). The
 bound is a *rate* [m/s]; mink's ``CollisionAvoidanceLimit`` bounds the
 per-step change by ``gain (d - d_min) / dt``, which grows as ``1 / dt`` (at
 500 Hz and its gain 0.85 a step may close 425 times the gap left), so its
 damper does not hold before contact. The exact kinematics differ from the
 prediction by second-order terms (the point's path curves, the closest point
-slides): ``O(|v|^2 dt^2 / r)``, micrometres at these speeds (the tests bound
-it with the scene builder at ``q + qd dt``).
+slides; the obstacle moves as predicted): at most ``(sum_j |qd_j| dt)^2 / 2``
+times the arm's reach, 1 m for both robots (the unit tests check it with the
+scene builder at ``q + qd dt``). At ``d_s`` the cap holds every joint to
+``cap_min``, which makes it 18 um on the UR5e.
 
 The speed cap near obstacles (ISO/TS 15066 in spirit)
 -----------------------------------------------------
@@ -533,8 +535,12 @@ class SafetyLayer:
         self._cap_slope = (self._cap_top - self._cap_floor) / (
             p.cap_distance - p.d_safe
         )
+        self._gain_d_safe = self._gain * p.d_safe
+        self._q_mid: Vector = 0.5 * (self.q_min + self.q_max)
+        self._q_free: Vector = 0.5 * (self.q_max - self.q_min) - self.joint_influence
+        self._qd_min: Vector = -self.qd_max
         self._eye = np.eye(n)
-        self._box_rows = np.hstack([self._eye, -self._eye])
+        self._buffers: dict[int, tuple[Matrix, Vector]] = {}
         self.cycles = 0
         self.modified_cycles = 0
         self.infeasible_cycles = 0
@@ -559,22 +565,21 @@ class SafetyLayer:
 
     def _problem(self, q: Vector, rows: PairRows) -> _Problem:
         """Damper rows (3) and (4) in the form ``A qd >= b``."""
-        p = self.params
         near = rows.d < self.d_influence
         if near.all():
             a_pairs, d, drift = rows.gradient, rows.d, rows.drift
         else:
             a_pairs, d, drift = rows.gradient[near], rows.d[near], rows.drift[near]
-        b_pairs = -self._gain * (d - p.d_safe) - drift
+        # -xi (d - d_s) / (d_i - d_s) - drift, with xi d_s / (d_i - d_s) folded.
+        b_pairs = self._gain_d_safe - self._gain * d - drift
+        # A joint is within rho_j of a limit iff |q - mid| > half range - rho_j.
+        if not (np.abs(q - self._q_mid) > self._q_free).any():
+            return _Problem(a_pairs, b_pairs)
+        gain, margin = self._joint_gain, self.params.joint_margin
         lower = q - self.q_min
         upper = self.q_max - q
-        low_rows = lower < self.joint_influence
-        high_rows = upper < self.joint_influence
-        if not (low_rows.any() or high_rows.any()):
-            return _Problem(a_pairs, b_pairs)
-        gain, margin = self._joint_gain, p.joint_margin
-        low = np.flatnonzero(low_rows)
-        high = np.flatnonzero(high_rows)
+        low = np.flatnonzero(lower < self.joint_influence)
+        high = np.flatnonzero(upper < self.joint_influence)
         return _Problem(
             np.concatenate([a_pairs, self._eye[low], -self._eye[high]], axis=0),
             np.concatenate(
@@ -625,78 +630,93 @@ class SafetyLayer:
         ):
             msg = f"q, qd_desired, qd_previous must be ({n},), rows (P, {n})"
             raise ValueError(msg)
-        if not (
-            np.isfinite(desired).all()
-            and np.isfinite(previous).all()
-            and np.isfinite(q_now).all()
-        ):
+        # One sum is finite iff every term is (joint values are nowhere near
+        # overflow): one reduction instead of three.
+        if not math.isfinite(float(desired.sum() + previous.sum() + q_now.sum())):
             msg = "q, qd_desired and qd_previous must be finite"
             raise ValueError(msg)
-        previous = np.minimum(np.maximum(previous, -self.qd_max), self.qd_max)
-        d_min = float(rows.d.min()) if rows.d.size else math.inf
-        capped = rows.d[rows.capped]
-        cap = self.speed_cap(float(capped.min())) if capped.size else self._cap_top
+        previous = np.minimum(np.maximum(previous, self._qd_min), self.qd_max)
+        d_min, cap = math.inf, self._cap_top
+        if rows.d.size:
+            d_min = float(rows.d.min())
+            capped = rows.capped
+            if capped.all():
+                cap = self.speed_cap(d_min)
+            elif capped.any():
+                cap = self.speed_cap(float(rows.d[capped].min()))
         if cap < self._cap_top:
             self.capped_cycles += 1
-        v = np.minimum(self.qd_max, cap)
-        problem = self._problem(q_now, rows)
+            v = np.minimum(self.qd_max, cap)
+        else:
+            v = self.qd_max
+        a_mat, b = problem = self._problem(q_now, rows)
         # 1. Fast path: the guard's exact tests and every damper.
         if (
-            float(np.max(np.abs(desired) / v)) <= 1.0
-            and float(np.max(np.abs(desired - previous) / self._dqd)) <= 1.0
-            and (not problem.b.size or bool(np.all(problem.A @ desired >= problem.b)))
+            bool((np.abs(desired) <= v).all())
+            and float((np.abs(desired - previous) / self._dqd).max()) <= 1.0
+            and (not b.size or bool((a_mat @ desired >= b).all()))
         ):
             self._was_infeasible = False
-            return SafetyResult(
-                desired.copy(),
-                False,
-                False,
-                0.0,
-                self._count_active(problem, desired),
-                cap,
-                d_min,
+            active = (
+                int(np.count_nonzero(a_mat @ desired - b <= _ACTIVE_TOL))
+                if b.size
+                else 0
             )
+            return SafetyResult(desired.copy(), False, False, 0.0, active, cap, d_min)
         self.modified_cycles += 1
         # The box (2): [-v, v] clipped into the acceleration window.
-        floor, ceiling = previous - self._dqd_inner, previous + self._dqd_inner
+        floor = previous - self._dqd_inner
+        ceiling = previous + self._dqd_inner
         lo = np.minimum(np.maximum(-v, floor), ceiling)
         hi = np.minimum(np.maximum(v, floor), ceiling)
         qd, infeasible = self._solve(desired, lo, hi, problem)
+        if not b.size:
+            return SafetyResult(qd, True, False, 0.0, 0, cap, d_min)
+        residual = a_mat @ qd - b
         slack_max = 0.0
         if infeasible:
             self.infeasible_cycles += 1
             if not self._was_infeasible:
                 self.infeasible_episodes += 1
-            slack_max = float(max(0.0, float(np.max(problem.b - problem.A @ qd))))
+            slack_max = max(0.0, -float(residual.min()))
             self.slack_max = max(self.slack_max, slack_max)
         self._was_infeasible = infeasible
-        return SafetyResult(
-            qd, True, infeasible, slack_max, self._count_active(problem, qd), cap, d_min
-        )
+        active = int(np.count_nonzero(residual <= _ACTIVE_TOL))
+        return SafetyResult(qd, True, infeasible, slack_max, active, cap, d_min)
 
-    @staticmethod
-    def _count_active(problem: _Problem, qd: Vector) -> int:
-        if not problem.b.size:
-            return 0
-        return int(np.count_nonzero(problem.A @ qd - problem.b <= _ACTIVE_TOL))
+    def _constraints(self, k: int, r: int) -> tuple[Matrix, Vector]:
+        """``C^T`` (2k + r, k) with the box rows ``[I; -I]`` in place, and ``c``.
+
+        Buffers reused across cycles (one per joint count ``k``, grown as
+        the row count needs), so a cycle writes the damper rows only.
+        """
+        buffers = self._buffers.get(k)
+        if buffers is None or buffers[0].shape[0] < 2 * k + r:
+            rows = 2 * k + max(r, 2 * (buffers[0].shape[0] - 2 * k) if buffers else 16)
+            c_t = np.zeros((rows, k))
+            c_t[:k] = np.eye(k)
+            c_t[k : 2 * k] = -np.eye(k)
+            buffers = (c_t, np.zeros(rows))
+            self._buffers[k] = buffers
+        return buffers[0][: 2 * k + r], buffers[1][: 2 * k + r]
 
     def _solve(
         self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
     ) -> tuple[Vector, bool]:
         """(1)-(4) on the box: ``qd``, and whether slack was needed."""
-        free = hi > lo
         x = np.minimum(np.maximum(desired, lo), hi)
         a_mat, b = problem
         if not b.size:
             # Only the box: the W-weighted projection is the clip.
             return x, False
+        free = hi > lo
         if free.all():
             a_free, b_free = a_mat, b
             w, lo_f, hi_f, des_f = self._weights, lo, hi, desired
-            box_rows = self._box_rows
+            hessian = self._hessian
         elif not free.any():
             # Every joint decelerates at its bound: nothing to choose.
-            return x, bool(np.any(a_mat @ x < b - _CHECK_TOL))
+            return x, bool((a_mat @ x < b - _CHECK_TOL).any())
         else:
             fixed = ~free
             a_free = a_mat[:, free]
@@ -707,35 +727,36 @@ class SafetyLayer:
                 hi[free],
                 desired[free],
             )
-            k = int(free.sum())
-            eye = np.eye(k)
-            box_rows = np.hstack([eye, -eye])
-        k = des_f.shape[0]
+            hessian = np.diag(w)
+        k, r = des_f.shape[0], b_free.shape[0]
         # quadprog: min 1/2 x^T H x - a^T x  s.t.  C^T x >= c.
-        c_mat = np.hstack([box_rows, a_free.T])
-        c_vec = np.concatenate([lo_f, -hi_f, b_free])
+        c_t, c_vec = self._constraints(k, r)
+        c_t[2 * k :] = a_free
+        c_vec[:k] = lo_f
+        np.negative(hi_f, out=c_vec[k : 2 * k])
+        c_vec[2 * k :] = b_free
         try:
-            x_f = quadprog.solve_qp(np.diag(w), w * des_f, c_mat, c_vec, 0)[0]
+            x_f = quadprog.solve_qp(hessian, w * des_f, c_t.T, c_vec, 0)[0]
             x_f = np.minimum(np.maximum(x_f, lo_f), hi_f)
-            if np.all(a_free @ x_f >= b_free - _CHECK_TOL):
+            if bool((a_free @ x_f >= b_free - _CHECK_TOL).all()):
                 x[free] = x_f
                 return x, False
         except ValueError:
             pass  # inconsistent: the dampers cannot all hold in the box
         # 3. Slack: z = [x_f; s], row + s >= bound, s >= 0, box hard.
-        r = b_free.shape[0]
         weight = self.params.slack_weight
         hessian = np.diag(np.concatenate([w, np.full(r, weight)]))
         linear = np.concatenate([w * des_f, np.zeros(r)])
         eye_r = np.eye(r)
         c_slack = np.zeros((k + r, 2 * k + 2 * r))
-        c_slack[:k, : 2 * k] = box_rows
+        c_slack[:k, :k] = np.eye(k)
+        c_slack[:k, k : 2 * k] = -np.eye(k)
         c_slack[k:, 2 * k : 2 * k + r] = eye_r
         c_slack[:k, 2 * k + r :] = a_free.T
         c_slack[k:, 2 * k + r :] = eye_r
-        c_vec = np.concatenate([lo_f, -hi_f, np.zeros(r), b_free])
+        c_slack_vec = np.concatenate([lo_f, -hi_f, np.zeros(r), b_free])
         try:
-            z = quadprog.solve_qp(hessian, linear, c_slack, c_vec, 0)[0]
+            z = quadprog.solve_qp(hessian, linear, c_slack, c_slack_vec, 0)[0]
         except ValueError:
             # Feasible by construction (s is unbounded above); a numerical
             # breakdown keeps the box point, which the hard limits allow.

@@ -2,9 +2,11 @@
 
 Run: ``.venv/bin/python -m pytest tests/bench/test_safety_layer.py -m bench -s
 -p no:cacheprovider``. UR5e at the scenarios' ``q0``; spheres around the arm,
-closing at 0.3 m/s, placed (seeded) until exactly ``P`` capsule pairs lie
-within the damper's influence distance; the strategy's command is full speed
-toward them, so the QP runs every cycle (no fast path). Timed per cycle:
+placed (seeded) until exactly ``P`` capsule pairs lie within the damper's
+influence distance, closing at 0.1 m/s (the dampers bind, the QP is
+feasible) or 0.5 m/s (infeasible: the slack QP); the strategy's command
+heads into them at 0.9 of the speed cap, so the QP runs every cycle (no fast
+path). Timed per cycle:
 :meth:`SafetyLayer.filter` alone, and :func:`rows_from_scene` plus
 ``filter`` (what the layer adds to a step whose scene is already computed).
 Figures are medians and p99 of per-cycle wall time [us]; the VM is noisy, so
@@ -35,8 +37,13 @@ Q0 = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
 OUT = Path(__file__).resolve().parents[2] / "bench-results" / "safety.json"
 
 
-def _scene(model: RobotModel, layer: SafetyLayer, pairs: int) -> DistanceScene:
-    """Spheres near the arm until exactly ``pairs`` pairs are within ``d_i``."""
+def _scene(
+    model: RobotModel, layer: SafetyLayer, pairs: int, speed: float
+) -> DistanceScene:
+    """Spheres closing at ``speed``, until ``pairs`` pairs are within ``d_i``.
+
+    The first sphere is within 3 cm of ``d_s`` (its damper binds).
+    """
     model.update(Q0)
     seg = model.capsule_segments()
     rng = np.random.default_rng(pairs)
@@ -46,9 +53,10 @@ def _scene(model: RobotModel, layer: SafetyLayer, pairs: int) -> DistanceScene:
         on_axis = seg.p0[k] + rng.uniform() * seg.d_l[k]
         direction = rng.normal(size=3)
         direction /= np.linalg.norm(direction)
-        gap = rng.uniform(layer.d_safe + 0.01, layer.d_influence)
+        top = layer.d_safe + 0.03 if not obstacles else layer.d_influence
+        gap = rng.uniform(layer.d_safe + 0.005, top)
         centre = on_axis + direction * (seg.radius[k] + 0.05 + gap)
-        velocity = -0.3 * direction
+        velocity = -speed * direction
         candidate = Obstacle(
             len(obstacles),
             Shape.SPHERE,
@@ -58,21 +66,23 @@ def _scene(model: RobotModel, layer: SafetyLayer, pairs: int) -> DistanceScene:
         )
         scene = compute_scene(model, [*obstacles, candidate])
         count = int(np.count_nonzero(scene.d < layer.d_influence))
-        if scene.d_min < layer.d_safe or count > pairs:
+        if scene.d_min < layer.d_safe + 0.005 or count > pairs:
             continue
         obstacles.append(candidate)
         if count == pairs:
             return scene
 
 
-def _time(pairs: int) -> dict[str, Any]:
+def _time(pairs: int, speed: float) -> dict[str, Any]:
     model = RobotModel.from_description(UR5E)
     layer = SafetyLayer(UR5E.qd_max, UR5E.qdd_max, UR5E.q_min, UR5E.q_max, DT)
-    scene = _scene(model, layer, pairs)
+    scene = _scene(model, layer, pairs, speed)
     rows = rows_from_scene(scene, layer.d_influence)
-    # Full speed toward the obstacles: minus the sum of the rows' gradients.
-    push = -rows.gradient[rows.d < layer.d_influence].sum(axis=0)
-    desired = np.clip(push / np.abs(push).max() * np.pi, -np.pi, np.pi)
+    # Toward the obstacles (minus the sum of the rows' gradients) at 0.9 of
+    # the cap, from the same command: the box leaves room, the dampers bind.
+    push = -rows.gradient.sum(axis=0)
+    cap = layer.speed_cap(scene.d_min)
+    desired = push / np.abs(push).max() * 0.9 * cap
     previous = desired.copy()
     filter_only = np.empty(CYCLES)
     with_rows = np.empty(CYCLES)
@@ -89,11 +99,10 @@ def _time(pairs: int) -> dict[str, Any]:
     b = with_rows[WARMUP:] / 1e3
     return {
         "pairs_within_d_i": int(np.count_nonzero(rows.d < layer.d_influence)),
-        "rows": int(rows.d.size),
+        "obstacle_speed_m_s": speed,
         "active_at_solution": result.active,
         "modified": result.modified,
         "infeasible": result.infeasible,
-        "speed_cap_rad_s": result.speed_cap,
         "filter_p50_us": float(np.median(a)),
         "filter_p99_us": float(np.percentile(a, 99)),
         "rows_and_filter_p50_us": float(np.median(b)),
@@ -106,11 +115,11 @@ def test_safety_layer_cost() -> None:
     gc.collect()
     out: dict[str, Any] = {}
     lines = [f"safety layer, UR5e, {CYCLES} cycles [µs] (filter | rows + filter):"]
-    for pairs in (4, 16):
-        r = _time(pairs)
-        out[str(pairs)] = r
+    for pairs, speed in ((4, 0.1), (16, 0.1), (16, 0.5)):
+        r = _time(pairs, speed)
+        out[f"{pairs}_pairs_{speed:g}_m_s"] = r
         lines.append(
-            f"  {pairs:2d} pairs ({r['rows']} rows, {r['active_at_solution']} active,"
+            f"  {pairs:2d} pairs, {speed:g} m/s ({r['active_at_solution']} active,"
             f" infeasible {r['infeasible']}): median {r['filter_p50_us']:6.1f}"
             f"  p99 {r['filter_p99_us']:6.1f}  | median"
             f" {r['rows_and_filter_p50_us']:6.1f}"

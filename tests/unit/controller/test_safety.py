@@ -35,8 +35,10 @@ from tests.unit.controller.controller_cases import Array
 
 DT = 0.002
 TOL = 1e-9
-ONE_STEP_EPS = 2e-5
-"""[m] the exact one-step distance may fall below ``d_s`` by second-order terms."""
+REACH = 1.0
+"""[m] bounds the distance of any capsule point from any joint axis (both robots)."""
+ONE_STEP_EPS = 0.5 * (6 * 0.5 * DT) ** 2 * REACH
+"""[m] the second-order bound at ``cap_min`` on six joints (closed-loop tests)."""
 ROBOTS = ("ur5e", "iiwa7")
 EXAMPLES = settings(max_examples=25)
 D_SAFE = SafetyParams().d_safe
@@ -102,14 +104,11 @@ def _damper_margins(layer: SafetyLayer, q: Array, qd: Array, rows: PairRows) -> 
     return np.concatenate(out)
 
 
-def _safe(layer: SafetyLayer, q: Array, qd: Array, prev: Array, rows: PairRows) -> bool:
-    """Whether ``qd`` satisfies everything exactly (no tolerance)."""
+def _in_box(layer: SafetyLayer, qd: Array, prev: Array, rows: PairRows) -> bool:
+    """The speed and cap limits, and the guard's own acceleration test."""
     v = np.minimum(layer.qd_max, _cap(layer, rows))
-    return bool(
-        np.all(np.abs(qd) <= v)
-        and np.all(np.abs(qd - prev) <= layer.qdd_max * DT)
-        and np.all(_damper_margins(layer, q, qd, rows) >= 0.0)
-    )
+    step = np.abs(qd - prev) / (layer.qdd_max * DT)
+    return bool(np.all(np.abs(qd) <= v) and float(np.max(step)) <= 1.0)
 
 
 # ------------------------------------------------------------ scenes
@@ -253,7 +252,10 @@ def test_one_step_with_exact_kinematics_keeps_d_safe(
     before = _distances(name, q, obstacles)
     after = _distances(name, q + DT * result.qd, _moved(obstacles, DT))
     kept = before >= layer.d_safe
-    assert np.all(after[kept] >= layer.d_safe - ONE_STEP_EPS)
+    # The prediction is first order; the path of a point curves by at most
+    # (sum |qd_j| dt)^2 / 2 times its lever (module docstring).
+    second_order = 0.5 * (float(np.abs(result.qd).sum()) * DT) ** 2 * REACH
+    assert np.all(after[kept] >= layer.d_safe - second_order - 1e-12)
 
 
 @EXAMPLES
@@ -265,15 +267,19 @@ def test_a_command_that_satisfies_everything_comes_back_unchanged(
     layer = _layer(get_description(name))
     rows = _rows(name, q, obstacles, layer)
     first = layer.filter(q, desired, prev, rows)
-    # Fed back, the layer's own output is (nearly) a fixed point; whenever a
-    # command satisfies everything exactly it returns bit for bit.
+    # Fed back, the layer's own output is (nearly) a fixed point; a command
+    # that satisfies everything comes back bit for bit, one that violates
+    # something does not (within rounding of a bound, either may happen).
     for command in (desired, first.qd, 0.5 * (first.qd + prev)):
         result = layer.filter(q, command, prev, rows)
-        if _safe(layer, q, command, prev, rows):
+        in_box = _in_box(layer, command, prev, rows)
+        margin = float(np.min(_damper_margins(layer, q, command, rows), initial=1.0))
+        if in_box and margin >= 1e-12:
             assert not result.modified
-            assert np.array_equal(result.qd, command)
-        else:
+        elif not in_box or margin < -1e-12:
             assert result.modified
+        if not result.modified:
+            assert np.array_equal(result.qd, command)
     if not first.infeasible:
         # (Not with slack: the penalty moves a point that violates further.)
         again = layer.filter(q, first.qd, prev, rows)
