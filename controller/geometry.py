@@ -541,41 +541,44 @@ class DistanceScene(Sequence[DistancePair]):
             self._vectors = (p_r, p_obs, unit)
         return self._vectors
 
-    def vectors_of(self, index: IndexArray) -> tuple[Matrix, Matrix, Matrix]:
-        """``P_r``, obstacle witness and normal of the pairs ``index``, (k, 3) each.
+    def points_and_normals(self, index: IndexArray) -> tuple[Matrix, Matrix]:
+        """``P_r`` and the normal of the pairs ``index``, (k, 3) each.
 
-        The same numbers as :attr:`p_robot`, :attr:`p_obstacle` and
-        :attr:`normal` at ``index``, computed for those pairs only unless the
-        scene already holds every pair's vectors (a caller that selects a few
-        pairs by distance pays for those few).
+        The same numbers as :attr:`p_robot` and :attr:`normal` at ``index``,
+        computed for those pairs only unless the scene already holds every
+        pair's vectors: a caller that selects a few pairs by distance pays
+        for those few.
 
         Args:
             index: Pair indices, shape (k,).
 
         Returns:
-            ``P_r`` on the link axes, obstacle surface witnesses [m] and unit
-            obstacle-to-robot normals, base frame, each (k, 3) (new arrays).
+            ``P_r`` on the link axes [m] and unit obstacle-to-robot normals,
+            base frame, each (k, 3) (new arrays).
         """
         if self._vectors is not None:
-            p_r_all, p_obs_all, unit_all = self._vectors
-            return p_r_all[index], p_obs_all[index], unit_all[index]
+            return self._vectors[0][index], self._vectors[2][index]
         seg, m = self.segments, self._m
         j, k = np.divmod(index, m)
-        p_r = seg.p0[k] + self.x[index, None] * seg.d_l[k]
-        p_o = self._q0[j] + self.t[index, None] * self._d2[j]
+        p_r = seg.p0[k] + self.x[index][:, None] * seg.d_l[k]
+        t = self.t[index]
+        # Spheres (and capsule pairs at an axis end) have t = 0: P_o = q0.
+        p_o = self._q0[j] + t[:, None] * self._d2[j] if t.any() else self._q0[j]
         diff = p_r - p_o
-        length = np.sqrt(_dot(diff, diff))[:, None]
-        degenerate = length[:, 0] < _TINY_DISTANCE
-        unit = diff / np.where(degenerate[:, None], 1.0, length)
-        for row in np.flatnonzero(degenerate).tolist():
-            unit[row] = _perpendicular(seg.d_l[int(k[row])])
-        p_obs = p_o + self._rho[j, None] * unit
+        length = np.sqrt((diff * diff).sum(axis=1))
+        if length.min() < _TINY_DISTANCE:
+            degenerate = length < _TINY_DISTANCE
+            unit = diff / np.where(degenerate, 1.0, length)[:, None]
+            for row in np.flatnonzero(degenerate).tolist():
+                unit[row] = _perpendicular(seg.d_l[int(k[row])])
+        else:
+            unit = diff / length[:, None]
         if self._explicit:
             for row, i in enumerate(index.tolist()):
                 explicit = self._explicit.get(i)
                 if explicit is not None:
-                    unit[row], p_obs[row] = explicit
-        return p_r, p_obs, unit
+                    unit[row] = explicit[0]
+        return p_r, unit
 
     def _pair_vectors(self, i: int) -> tuple[Vector, Vector, Vector]:
         """``P_r``, obstacle witness and normal of pair ``i`` (3,) each."""

@@ -324,23 +324,25 @@ def rows_from_scene(scene: DistanceScene, d_influence: float) -> PairRows:
         StaleSceneError: If the model moved on since the scene was computed.
     """
     model = scene.model
-    if not scene.d.size:
+    d = scene.d
+    if not d.size:
         return PairRows.empty(model.n)
-    index = np.flatnonzero(scene.d < d_influence)
+    index = np.flatnonzero(d < d_influence)
     if not index.size:
-        index = np.array([scene.argmin()], dtype=np.intp)
+        index = np.array([int(d.argmin())], dtype=np.intp)
     if model.generation != scene.generation:
         raise StaleSceneError(scene.generation, model.generation)
-    p_robot, _, normal = scene.vectors_of(index)
+    p_robot, normal = scene.points_and_normals(index)
     j, k = np.divmod(index, len(model.capsule_names))
     gradient = distance_gradient_rows(model, scene.segments.link[k], p_robot, normal)
-    drift = -np.einsum("pc,pc->p", normal, scene.obstacle_velocity[j])
+    drift = (normal * scene.obstacle_velocity[j]).sum(axis=1)
+    np.negative(drift, out=drift)
     return PairRows(
-        d=scene.d[index],
+        d=d[index],
         gradient=gradient,
         drift=drift,
-        obstacle=np.asarray(scene.obstacle_ids[j], dtype=np.intp),
-        capsule=k.astype(np.intp),
+        obstacle=scene.obstacle_ids[j],
+        capsule=k,
         capped=np.ones(index.size, dtype=np.bool_),
     )
 
@@ -499,6 +501,7 @@ class SafetyLayer:
         self.n = n
         self.dt = float(dt)
         self._weights = weights
+        self._unit_weights = bool(np.all(weights == 1.0))
         self._hessian = np.diag(weights)
         self._dqd: Vector = self.qdd_max * self.dt
         self._dqd_inner: Vector = self._dqd * (1.0 - _GUARD_MARGIN)
@@ -539,6 +542,7 @@ class SafetyLayer:
         self._q_mid: Vector = 0.5 * (self.q_min + self.q_max)
         self._q_free: Vector = 0.5 * (self.q_max - self.q_min) - self.joint_influence
         self._qd_min: Vector = -self.qd_max
+        self._signs: Matrix = np.array([[-1.0], [1.0]])
         self._eye = np.eye(n)
         self._buffers: dict[int, tuple[Matrix, Vector]] = {}
         self.cycles = 0
@@ -572,9 +576,13 @@ class SafetyLayer:
             a_pairs, d, drift = rows.gradient[near], rows.d[near], rows.drift[near]
         # -xi (d - d_s) / (d_i - d_s) - drift, with xi d_s / (d_i - d_s) folded.
         b_pairs = self._gain_d_safe - self._gain * d - drift
-        # A joint is within rho_j of a limit iff |q - mid| > half range - rho_j.
-        if not (np.abs(q - self._q_mid) > self._q_free).any():
+        # A joint is clear of its limits' dampers iff |q - mid| <= half range
+        # - rho_j (false for a non-finite q, which is refused below).
+        if (np.abs(q - self._q_mid) <= self._q_free).all():
             return _Problem(a_pairs, b_pairs)
+        if not np.isfinite(q).all():
+            msg = "q must be finite"
+            raise ValueError(msg)
         gain, margin = self._joint_gain, self.params.joint_margin
         lower = q - self.q_min
         upper = self.q_max - q
@@ -630,12 +638,8 @@ class SafetyLayer:
         ):
             msg = f"q, qd_desired, qd_previous must be ({n},), rows (P, {n})"
             raise ValueError(msg)
-        # One sum is finite iff every term is (joint values are nowhere near
-        # overflow): one reduction instead of three.
-        if not math.isfinite(float(desired.sum() + previous.sum() + q_now.sum())):
-            msg = "q, qd_desired and qd_previous must be finite"
-            raise ValueError(msg)
-        previous = np.minimum(np.maximum(previous, self._qd_min), self.qd_max)
+        # Non-finite values fail every test of the fast path (and q the joint
+        # test in _problem), so they are refused on the way to the solver.
         d_min, cap = math.inf, self._cap_top
         if rows.d.size:
             d_min = float(rows.d.min())
@@ -651,38 +655,52 @@ class SafetyLayer:
             v = self.qd_max
         a_mat, b = problem = self._problem(q_now, rows)
         # 1. Fast path: the guard's exact tests and every damper.
-        if (
-            bool((np.abs(desired) <= v).all())
-            and float((np.abs(desired - previous) / self._dqd).max()) <= 1.0
-            and (not b.size or bool((a_mat @ desired >= b).all()))
+        if bool((np.abs(desired) <= v).all()) and (
+            float((np.abs(desired - previous) / self._dqd).max()) <= 1.0
         ):
-            self._was_infeasible = False
-            active = (
-                int(np.count_nonzero(a_mat @ desired - b <= _ACTIVE_TOL))
-                if b.size
-                else 0
-            )
-            return SafetyResult(desired.copy(), False, False, 0.0, active, cap, d_min)
+            margin = a_mat @ desired - b
+            if not b.size or float(margin.min()) >= 0.0:
+                self._was_infeasible = False
+                active = int(np.count_nonzero(margin <= _ACTIVE_TOL))
+                return SafetyResult(
+                    desired.copy(), False, False, 0.0, active, cap, d_min
+                )
+        if not (np.isfinite(desired).all() and np.isfinite(previous).all()):
+            msg = "qd_desired and qd_previous must be finite"
+            raise ValueError(msg)
+        previous = np.minimum(np.maximum(previous, self._qd_min), self.qd_max)
         self.modified_cycles += 1
-        # The box (2): [-v, v] clipped into the acceleration window.
-        floor = previous - self._dqd_inner
-        ceiling = previous + self._dqd_inner
-        lo = np.minimum(np.maximum(-v, floor), ceiling)
-        hi = np.minimum(np.maximum(v, floor), ceiling)
-        qd, infeasible = self._solve(desired, lo, hi, problem)
+        # The box (2): [-v, v] clipped into the acceleration window, both
+        # ends in one (2, n) array.
+        box = np.minimum(
+            np.maximum(self._signs * v, previous - self._dqd_inner),
+            previous + self._dqd_inner,
+        )
+        lo, hi = box[0], box[1]
         if not b.size:
+            # Only the box: the W-weighted projection is the clip.
+            qd = np.minimum(np.maximum(desired, lo), hi)
+            self._was_infeasible = False
             return SafetyResult(qd, True, False, 0.0, 0, cap, d_min)
+        hard = self._solve_hard(desired, lo, hi, problem)
+        if hard is not None:
+            residual = a_mat @ hard - b
+            # quadprog reports inconsistency by raising; its solutions are
+            # checked all the same, so a breakdown cannot pass as feasible.
+            if float(residual.min()) >= -_CHECK_TOL:
+                self._was_infeasible = False
+                active = int(np.count_nonzero(residual <= _ACTIVE_TOL))
+                return SafetyResult(hard, True, False, 0.0, active, cap, d_min)
+        qd = self._solve_slack(desired, lo, hi, problem)
         residual = a_mat @ qd - b
-        slack_max = 0.0
-        if infeasible:
-            self.infeasible_cycles += 1
-            if not self._was_infeasible:
-                self.infeasible_episodes += 1
-            slack_max = max(0.0, -float(residual.min()))
-            self.slack_max = max(self.slack_max, slack_max)
-        self._was_infeasible = infeasible
+        self.infeasible_cycles += 1
+        if not self._was_infeasible:
+            self.infeasible_episodes += 1
+        self._was_infeasible = True
+        slack_max = max(0.0, -float(residual.min()))
+        self.slack_max = max(self.slack_max, slack_max)
         active = int(np.count_nonzero(residual <= _ACTIVE_TOL))
-        return SafetyResult(qd, True, infeasible, slack_max, active, cap, d_min)
+        return SafetyResult(qd, True, True, slack_max, active, cap, d_min)
 
     def _constraints(self, k: int, r: int) -> tuple[Matrix, Vector]:
         """``C^T`` (2k + r, k) with the box rows ``[I; -I]`` in place, and ``c``.
@@ -700,27 +718,40 @@ class SafetyLayer:
             self._buffers[k] = buffers
         return buffers[0][: 2 * k + r], buffers[1][: 2 * k + r]
 
-    def _solve(
+    def _reduced(
         self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
-    ) -> tuple[Vector, bool]:
-        """(1)-(4) on the box: ``qd``, and whether slack was needed."""
-        x = np.minimum(np.maximum(desired, lo), hi)
-        a_mat, b = problem
-        if not b.size:
-            # Only the box: the W-weighted projection is the clip.
-            return x, False
+    ) -> tuple[BoolArray, Matrix, Vector] | None:
+        """The joints to choose (``free``) with their rows and bounds.
+
+        Joints whose box is a point (decelerating at the bound) are fixed
+        there and moved to the right-hand side. ``None``: every joint is.
+        """
         free = hi > lo
         if free.all():
-            a_free, b_free = a_mat, b
-            w, lo_f, hi_f, des_f = self._weights, lo, hi, desired
-            hessian = self._hessian
-        elif not free.any():
-            # Every joint decelerates at its bound: nothing to choose.
-            return x, bool((a_mat @ x < b - _CHECK_TOL).any())
+            return free, problem.A, problem.b
+        if not free.any():
+            return None
+        fixed = ~free
+        return free, problem.A[:, free], problem.b - problem.A[:, fixed] @ lo[fixed]
+
+    def _solve_hard(
+        self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
+    ) -> Vector | None:
+        """(1)-(4) with hard dampers; ``None`` if quadprog finds them inconsistent."""
+        reduced = self._reduced(desired, lo, hi, problem)
+        if reduced is None:
+            return lo.copy()
+        free, a_free, b_free = reduced
+        everything = a_free is problem.A
+        if everything:
+            w, lo_f, hi_f, des_f, hessian = (
+                self._weights,
+                lo,
+                hi,
+                desired,
+                self._hessian,
+            )
         else:
-            fixed = ~free
-            a_free = a_mat[:, free]
-            b_free = b - a_mat[:, fixed] @ x[fixed]
             w, lo_f, hi_f, des_f = (
                 self._weights[free],
                 lo[free],
@@ -728,25 +759,40 @@ class SafetyLayer:
                 desired[free],
             )
             hessian = np.diag(w)
-        k, r = des_f.shape[0], b_free.shape[0]
+        k = des_f.shape[0]
         # quadprog: min 1/2 x^T H x - a^T x  s.t.  C^T x >= c.
-        c_t, c_vec = self._constraints(k, r)
+        c_t, c_vec = self._constraints(k, b_free.shape[0])
         c_t[2 * k :] = a_free
         c_vec[:k] = lo_f
         np.negative(hi_f, out=c_vec[k : 2 * k])
         c_vec[2 * k :] = b_free
+        linear = des_f if self._unit_weights else w * des_f
         try:
-            x_f = quadprog.solve_qp(hessian, w * des_f, c_t.T, c_vec, 0)[0]
-            x_f = np.minimum(np.maximum(x_f, lo_f), hi_f)
-            if bool((a_free @ x_f >= b_free - _CHECK_TOL).all()):
-                x[free] = x_f
-                return x, False
+            solution = quadprog.solve_qp(hessian, linear, c_t.T, c_vec, 0)[0]
         except ValueError:
-            pass  # inconsistent: the dampers cannot all hold in the box
-        # 3. Slack: z = [x_f; s], row + s >= bound, s >= 0, box hard.
-        weight = self.params.slack_weight
-        hessian = np.diag(np.concatenate([w, np.full(r, weight)]))
-        linear = np.concatenate([w * des_f, np.zeros(r)])
+            return None  # inconsistent: the dampers cannot all hold in the box
+        # Exactly inside the box (quadprog is exact only to rounding).
+        x_f: Vector = np.minimum(np.maximum(solution, lo_f), hi_f)
+        if everything:
+            return x_f
+        x = lo.copy()
+        x[free] = x_f
+        return x
+
+    def _solve_slack(
+        self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
+    ) -> Vector:
+        """The least-violating command: slack ``s >= 0`` on every damper row."""
+        x = np.minimum(np.maximum(desired, lo), hi)
+        reduced = self._reduced(desired, lo, hi, problem)
+        if reduced is None:
+            return x
+        free, a_free, b_free = reduced
+        w, lo_f, hi_f = self._weights[free], lo[free], hi[free]
+        k, r = int(free.sum()), b_free.shape[0]
+        # z = [x_f; s]: box on x_f, s >= 0, row + s >= bound.
+        hessian = np.diag(np.concatenate([w, np.full(r, self.params.slack_weight)]))
+        linear = np.concatenate([w * desired[free], np.zeros(r)])
         eye_r = np.eye(r)
         c_slack = np.zeros((k + r, 2 * k + 2 * r))
         c_slack[:k, :k] = np.eye(k)
@@ -754,15 +800,15 @@ class SafetyLayer:
         c_slack[k:, 2 * k : 2 * k + r] = eye_r
         c_slack[:k, 2 * k + r :] = a_free.T
         c_slack[k:, 2 * k + r :] = eye_r
-        c_slack_vec = np.concatenate([lo_f, -hi_f, np.zeros(r), b_free])
+        c_vec = np.concatenate([lo_f, -hi_f, np.zeros(r), b_free])
         try:
-            z = quadprog.solve_qp(hessian, linear, c_slack, c_slack_vec, 0)[0]
+            z = quadprog.solve_qp(hessian, linear, c_slack, c_vec, 0)[0]
         except ValueError:
             # Feasible by construction (s is unbounded above); a numerical
-            # breakdown keeps the box point, which the hard limits allow.
-            return x, True
+            # breakdown keeps the clipped command, which the box allows.
+            return x
         x[free] = np.minimum(np.maximum(z[:k], lo_f), hi_f)
-        return x, True
+        return x
 
     def summary(self) -> dict[str, float | int]:
         """The counters, for a run's summary."""

@@ -3,10 +3,11 @@
 Run: ``.venv/bin/python -m pytest tests/bench/test_safety_layer.py -m bench -s
 -p no:cacheprovider``. UR5e at the scenarios' ``q0``; spheres around the arm,
 placed (seeded) until exactly ``P`` capsule pairs lie within the damper's
-influence distance, closing at 0.1 m/s (the dampers bind, the QP is
-feasible) or 0.5 m/s (infeasible: the slack QP); the strategy's command
-heads into them at 0.9 of the speed cap, so the QP runs every cycle (no fast
-path). Timed per cycle:
+influence distance; the strategy's command heads into them at 0.9 of the
+speed cap, so the QP runs every cycle (no fast path). Closed loop: static
+spheres, the previous command is the layer's last output (the dampers bind,
+the QP is feasible). Infeasible: spheres closing at 0.5 m/s and the previous
+command heading in (the slack QP). Timed per cycle:
 :meth:`SafetyLayer.filter` alone, and :func:`rows_from_scene` plus
 ``filter`` (what the layer adds to a step whose scene is already computed).
 Figures are medians and p99 of per-cycle wall time [us]; the VM is noisy, so
@@ -26,7 +27,7 @@ import pytest
 
 from controller.geometry import DistanceScene, compute_scene
 from controller.model import RobotModel
-from controller.safety import SafetyLayer, SafetyResult, rows_from_scene
+from controller.safety import SafetyLayer, rows_from_scene
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import UR5E
 
@@ -73,20 +74,22 @@ def _scene(
             return scene
 
 
-def _time(pairs: int, speed: float) -> dict[str, Any]:
+def _time(pairs: int, speed: float, *, closed_loop: bool) -> dict[str, Any]:
     model = RobotModel.from_description(UR5E)
     layer = SafetyLayer(UR5E.qd_max, UR5E.qdd_max, UR5E.q_min, UR5E.q_max, DT)
     scene = _scene(model, layer, pairs, speed)
     rows = rows_from_scene(scene, layer.d_influence)
     # Toward the obstacles (minus the sum of the rows' gradients) at 0.9 of
-    # the cap, from the same command: the box leaves room, the dampers bind.
+    # the cap. Closed loop: the previous command is the layer's last output
+    # (the arm pressing into the dampers, after a ramp in the warm-up);
+    # otherwise it is the strategy's command, already heading in.
     push = -rows.gradient.sum(axis=0)
     cap = layer.speed_cap(scene.d_min)
     desired = push / np.abs(push).max() * 0.9 * cap
-    previous = desired.copy()
+    previous = np.zeros(6) if closed_loop else desired.copy()
     filter_only = np.empty(CYCLES)
     with_rows = np.empty(CYCLES)
-    result: SafetyResult | None = None
+    infeasible = active = 0
     for k in range(CYCLES):
         start = time.perf_counter_ns()
         result = layer.filter(Q0, desired, previous, rows)
@@ -94,15 +97,20 @@ def _time(pairs: int, speed: float) -> dict[str, Any]:
         start = time.perf_counter_ns()
         layer.filter(Q0, desired, previous, rows_from_scene(scene, layer.d_influence))
         with_rows[k] = time.perf_counter_ns() - start
-    assert result is not None
+        if closed_loop:
+            previous = result.qd
+        if k >= WARMUP:
+            infeasible += result.infeasible
+            active += result.active
+    timed = CYCLES - WARMUP
     a = filter_only[WARMUP:] / 1e3
     b = with_rows[WARMUP:] / 1e3
     return {
         "pairs_within_d_i": int(np.count_nonzero(rows.d < layer.d_influence)),
         "obstacle_speed_m_s": speed,
-        "active_at_solution": result.active,
-        "modified": result.modified,
-        "infeasible": result.infeasible,
+        "closed_loop": closed_loop,
+        "active_mean": active / timed,
+        "infeasible_fraction": infeasible / timed,
         "filter_p50_us": float(np.median(a)),
         "filter_p99_us": float(np.percentile(a, 99)),
         "rows_and_filter_p50_us": float(np.median(b)),
@@ -115,17 +123,21 @@ def test_safety_layer_cost() -> None:
     gc.collect()
     out: dict[str, Any] = {}
     lines = [f"safety layer, UR5e, {CYCLES} cycles [µs] (filter | rows + filter):"]
-    for pairs, speed in ((4, 0.1), (16, 0.1), (16, 0.5)):
-        r = _time(pairs, speed)
-        out[f"{pairs}_pairs_{speed:g}_m_s"] = r
+    for pairs, speed, closed_loop in (
+        (4, 0.0, True),
+        (16, 0.0, True),
+        (16, 0.5, False),
+    ):
+        r = _time(pairs, speed, closed_loop=closed_loop)
+        label = "closed loop" if closed_loop else "infeasible"
+        out[f"{pairs}_pairs_{label.replace(' ', '_')}"] = r
         lines.append(
-            f"  {pairs:2d} pairs, {speed:g} m/s ({r['active_at_solution']} active,"
-            f" infeasible {r['infeasible']}): median {r['filter_p50_us']:6.1f}"
-            f"  p99 {r['filter_p99_us']:6.1f}  | median"
-            f" {r['rows_and_filter_p50_us']:6.1f}"
+            f"  {pairs:2d} pairs, {label:11s} ({r['active_mean']:4.1f} active,"
+            f" infeasible {r['infeasible_fraction']:4.0%}):"
+            f" median {r['filter_p50_us']:6.1f}  p99 {r['filter_p99_us']:6.1f}"
+            f"  | median {r['rows_and_filter_p50_us']:6.1f}"
             f"  p99 {r['rows_and_filter_p99_us']:6.1f}"
         )
-        assert r["modified"]
         assert r["filter_p50_us"] < 1000.0  # a gross regression, not the budget
     print("\n" + "\n".join(lines))
     OUT.parent.mkdir(parents=True, exist_ok=True)

@@ -481,6 +481,10 @@ def test_invalid_parameters_are_refused() -> None:
     layer = _layer(UR5E)
     with pytest.raises(ValueError, match="finite"):
         layer.filter(np.zeros(6), np.full(6, math.nan), np.zeros(6), PairRows.empty(6))
+    with pytest.raises(ValueError, match="finite"):
+        layer.filter(np.zeros(6), np.zeros(6), np.full(6, math.inf), PairRows.empty(6))
+    with pytest.raises(ValueError, match="q must be finite"):
+        layer.filter(np.full(6, math.nan), np.zeros(6), np.zeros(6), PairRows.empty(6))
     with pytest.raises(ValueError, match="must be"):
         layer.filter(np.zeros(6), np.zeros(7), np.zeros(6), PairRows.empty(6))
 
@@ -536,7 +540,7 @@ def test_beyond_the_influence_distance_the_closest_pair_still_sets_the_cap() -> 
     assert rows_from_scene(compute_scene(model, []), layer.d_influence).d.size == 0
 
 
-def test_vectors_of_selected_pairs_match_the_whole_scene() -> None:
+def test_points_and_normals_of_selected_pairs_match_the_whole_scene() -> None:
     """Spheres, capsules and boxes (coal's normals), degenerate or not."""
     model = _model("ur5e")
     model.update(np.array(UR5E.home_q))
@@ -555,13 +559,15 @@ def test_vectors_of_selected_pairs_match_the_whole_scene() -> None:
         ),
     ]
     index = np.array([3, 4, 8, 12, 17, 20, 23], dtype=np.intp)
-    fresh = compute_scene(model, obstacles).vectors_of(index)
+    fresh = compute_scene(model, obstacles).points_and_normals(index)
     whole = compute_scene(model, obstacles)
-    expected = (whole.p_robot[index], whole.p_obstacle[index], whole.normal[index])
-    cached = whole.vectors_of(index)
+    expected = (whole.p_robot[index], whole.normal[index])
+    cached = whole.points_and_normals(index)
     for got, cached_got, want in zip(fresh, cached, expected, strict=True):
         assert np.allclose(got, want, atol=1e-12)
         assert np.array_equal(cached_got, want)
+    # Capsule pairs whose closest point is inside the obstacle's axis (t > 0).
+    assert whole.t[8:16].any()
 
 
 def test_self_rows_have_both_sides_moving_and_no_drift() -> None:
