@@ -450,6 +450,10 @@ class SafetyLayer:
 
     Attributes:
         params: The parameters as given.
+        qd_max: Joint speed limits [rad/s], shape (n,) (likewise ``qdd_max``
+            [rad/s^2], ``q_min`` and ``q_max`` [rad]).
+        n: Number of joints.
+        dt: Control period [s].
         d_safe: ``d_s`` [m].
         d_influence: ``d_i`` in force [m] (>= ``params.d_influence``).
         xi: Damper gain in force [m/s].
