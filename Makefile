@@ -125,8 +125,11 @@ bench-emulator: $(DEV_STAMP)
 bench-faultproxy: $(DEV_STAMP)
 	$(BIN)/python tests/bench/bench_faultproxy.py $(ARGS)
 
+# The whole comparison: every strategy, layer on and off, Modes I-III, three
+# repetitions (hours: ARGS='--modes I --repeats 1' for a quick one).
+COMPARE_ARGS ?= --modes I,II,III --safety both --repeats 3
 compare: $(RUN_STAMP)
-	$(BIN)/python -m deploy.compare $(ARGS)
+	$(BIN)/python -m deploy.compare $(COMPARE_ARGS) $(ARGS)
 
 cell: $(RUN_STAMP)
 	$(BIN)/python -m deploy.cell $(ARGS)

@@ -6,15 +6,16 @@ The robot's state stream is the clock. Each cycle:
 
 1. :meth:`RtdeLink.receive_state` returns the newest state (older ones that
    piled up are dropped and counted: a deadline miss).
-2. The scene in force is polled from zenoh without blocking; if it is older than
-   ``stale_after_s`` (or none has arrived) the *stale policy* holds: the arm is
-   commanded to decelerate to rest, and the task clock keeps running so that
-   the CLIK error term brings the arm back onto the path once fresh data return.
-3. :class:`controller.loop.ControlStep` computes the joint velocity (pure; the
-   strategy's own limits apply), :class:`~controller.command_guard.CommandGuard`
-   checks it (finite, speed, acceleration from the previous command; a
-   non-finite one becomes STOP), the command goes out echoing the state's
-   ``state_seq``, and the cycle is recorded in the :class:`CycleLog`.
+2. The scene in force is polled from zenoh without blocking, with its age
+   (none yet: no age).
+3. :class:`~controller.policy.CyclePolicy` decides the command (pure, shared
+   with the simulation and the ideal run): the strategy's joint velocity
+   through the safety layer (:mod:`controller.safety`) and the command guard;
+   stale data (older than ``stale_after_s``) give the task up but keep the
+   arm clear of the obstacles extrapolated from their last scene; a task held
+   without progress is reported blocked and held still. The command goes out
+   echoing the state's ``state_seq``, the policy's events go to the log, and
+   the cycle is recorded in the :class:`CycleLog`.
 
 When the robot link breaks (closed, or silent for the link's 1 s timeout) the
 robot's own watchdog stops the arm, and the controller reconnects for up to
@@ -47,7 +48,7 @@ import numpy as np
 import zenoh
 
 from controller.arm_link import ArmLink
-from controller.command_guard import CommandGuard, GuardVerdict
+from controller.command_guard import CommandGuard
 from controller.config import (
     DEFAULT_FEED_CONNECT,
     TABLE,
@@ -58,8 +59,10 @@ from controller.errors import ControllerError, RobotLinkError
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
+from controller.policy import CommandKind, CyclePolicy, PolicyParams
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
+from controller.safety import SafetyLayer
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from protocol.process.config import project_version
@@ -112,15 +115,33 @@ class _Run:
         self.link = self._new_link()
         # In a cell of several arms: the others' capsules (None: a single arm).
         self.arm_link = ArmLink.from_config(config, self.description)
-        self.guard = CommandGuard(
-            self.description.qd_max, self.description.qdd_max, 1.0 / config.frequency_hz
+        dt = 1.0 / config.frequency_hz
+        self.guard = CommandGuard(self.description.qd_max, self.description.qdd_max, dt)
+        self.safety = (
+            SafetyLayer(
+                self.description.qd_max,
+                self.description.qdd_max,
+                self.description.q_min,
+                self.description.q_max,
+                dt,
+            )
+            if config.safety
+            else None
+        )
+        self.policy = CyclePolicy(
+            self.step,
+            self.guard,
+            self.safety,
+            PolicyParams(
+                stale_after_s=config.stale_after_s,
+                stale_speed_bound=config.stale_speed_bound,
+                blocked_after_s=config.blocked_after_s,
+            ),
         )
         self._accel_max = max(self.description.qdd_max)
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
         self.deadline_misses = 0
-        self.stale_cycles = 0
-        self.stale_episodes = 0
         self.cycles = 0
         self.link_losses = 0
         self.reconnect_ms: list[float] = []
@@ -207,7 +228,6 @@ class _Run:
         config = self.config
         scenario = self.scenario
         model = self.model
-        dof = self.description.dof
         dt = 1.0 / config.frequency_hz
         stale_ns = int(config.stale_after_s * 1e9)
         resubscribe_ns = int(config.resubscribe_after_s * 1e9)
@@ -219,6 +239,7 @@ class _Run:
         prepare = getattr(self.step.strategy, "prepare", None)
         if callable(prepare):
             prepare(model)
+        self.policy.prepare()
         p0 = model.tcp_position()
         start_position = (float(p0[0]), float(p0[1]), float(p0[2]))
         r_start = np.array(model.tcp_rotation(), dtype=np.float64)
@@ -226,9 +247,8 @@ class _Run:
         self.r_start = r_start
         zero3 = np.zeros(3)
         previous_ns = state.received_ns
-        was_stale = False
-        guard = self.guard
-        guard.reset(state.qd)
+        policy = self.policy
+        policy.reset(state.qd)
         next_status = time.monotonic() + config.status_interval_s
         next_resubscribe_ns = time.monotonic_ns() + resubscribe_ns
         t = 0.0
@@ -257,43 +277,31 @@ class _Run:
             )
             q = np.asarray(state.q, dtype=np.float64)
             seq = state.state_seq
-            activation = math.nan
-            if stale:
-                self.stale_cycles += 1
-                if not was_stale:
-                    self.stale_episodes += 1
-                    log.warning(
-                        "obstacle data stale (%s): slowing the arm to rest",
-                        "none received" if age is None else f"age {age / 1e6:.0f} ms",
-                    )
-                link_qd = np.zeros(dof)
-                sent = self._send(seq, link_qd, cc.CommandMode.STOP)
-                # Resume from the arm's actual velocity, not the last command.
-                guard.reset(state.qd)
-                d_min = math.nan
-                model.update(q)
-            else:
-                if was_stale:
-                    log.info("obstacle data fresh again: resuming")
-                reference = TaskReference(p_d=p_d, R_d=r_start, v_d=v_d, w_d=zero3)
-                obstacles = scene.obstacles if scene is not None else ()
-                if self.arm_link is not None:
-                    obstacles = self.arm_link.obstacles(obstacles)
-                result = self.step.compute(q, obstacles, reference, dt)
-                link_qd, verdict = guard(result.qd)
-                if verdict is GuardVerdict.BLOCKED:
-                    log.error(
-                        "strategy produced a non-finite command (%d so far): "
-                        "sending STOP instead",
-                        guard.blocked,
-                    )
-                    sent = self._send(seq, link_qd, cc.CommandMode.STOP)
-                    guard.reset(state.qd)
-                else:
-                    sent = self._send(seq, link_qd, cc.CommandMode.SPEEDJ)
-                d_min = result.d_min
-                activation = result.a_v
-            was_stale = stale
+            reference = TaskReference(p_d=p_d, R_d=r_start, v_d=v_d, w_d=zero3)
+            obstacles = scene.obstacles if scene is not None else ()
+            if self.arm_link is not None:
+                obstacles = self.arm_link.obstacles(obstacles)
+            decision = policy.cycle(
+                q,
+                state.qd,
+                obstacles,
+                age_s=None if age is None else age / 1e9,
+                reference=reference,
+                dt=dt,
+            )
+            for event in decision.events:
+                log.warning("%s", event)
+            link_qd = decision.qd
+            mode = (
+                cc.CommandMode.STOP
+                if decision.kind is CommandKind.STOP
+                else cc.CommandMode.SPEEDJ
+            )
+            sent = self._send(seq, link_qd, mode)
+            d_min = decision.d_min
+            activation = decision.activation
+            strategy_qd = decision.step.qd if decision.step is not None else link_qd
+            filtered = decision.safety is not None and decision.safety.modified
             sent_ns = time.monotonic_ns()
             compute_ns = sent_ns - state.received_ns
             if state.skipped or compute_ns > PERIOD_NS:
@@ -305,6 +313,7 @@ class _Run:
                 q=q,
                 qd=state.qd,
                 qd_cmd=link_qd,
+                qd_strategy=strategy_qd,
                 tcp=model.tcp_position(),
                 tcp_ref=p_d,
                 d_min=d_min,
@@ -315,8 +324,10 @@ class _Run:
                 latency_us=float(state.values[cc.LATENCY_REGISTER]) * 1e6,
                 wall_s=time.time_ns() / 1e9,
                 skipped=state.skipped,
-                stale=float(stale),
+                stale=float(decision.stale),
                 activation=activation,
+                filtered=float(filtered),
+                blocked=float(decision.blocked),
             )
             self.cycles += 1
             if config.status_interval_s and time.monotonic() >= next_status:
@@ -332,7 +343,7 @@ class _Run:
             else:
                 lost = self._lost
             state = self._reconnect(lost, t)
-            guard.reset(state.qd)
+            policy.reset(state.qd)
             previous_ns = state.received_ns
         if self.stop.is_set():
             self.stopped_by = "signal"
@@ -435,14 +446,15 @@ class _Run:
         finite = clearance[np.isfinite(clearance)]
         log.info(
             "status: t %.1f/%.1f s, loop %.0f Hz, latency p99 %s µs, clearance "
-            "min %s, misses %d, stale %d",
+            "min %s, misses %d, stale %d%s",
             t,
             self.duration_s,
             hz,
             "-" if lat is None else f"{lat:.0f}",
             f"{finite.min() * 1e3:.0f} mm" if finite.size else "-",
             self.deadline_misses,
-            self.stale_cycles,
+            self.policy.stale_cycles,
+            ", BLOCKED" if self.policy.blocked.blocked else "",
         )
 
     def _bring_to_rest(self) -> None:
@@ -470,6 +482,22 @@ class _Run:
             )
 
     # ------------------------------------------------------------ summary
+    def _safety_summary(self) -> dict[str, Any]:
+        """The safety layer's and the blocked monitor's counters."""
+        policy = self.policy
+        layer = self.safety
+        return {
+            "safety": layer is not None,
+            "safety_modified_cycles": None if layer is None else layer.modified_cycles,
+            "safety_infeasible_cycles": None
+            if layer is None
+            else layer.infeasible_cycles,
+            "blocked_s": policy.blocked.blocked_s,
+            "blocked_episodes": policy.blocked.episodes,
+            "chatter_reversals_per_s": policy.chatter.per_second,
+            "near_obstacle_s": policy.chatter.near_s,
+        }
+
     def _summary(self, subscriber: ObstacleSubscriber) -> dict[str, Any]:
         v = self.log.view()
         model = self.model
@@ -504,8 +532,9 @@ class _Run:
             "reported_latency_us": stats(v["latency_us"]),
             "deadline_misses": self.deadline_misses,
             "skipped_states": int(np.nansum(v["skipped"])),
-            "stale_cycles": self.stale_cycles,
-            "stale_episodes": self.stale_episodes,
+            "stale_cycles": self.policy.stale_cycles,
+            "stale_episodes": self.policy.stale_episodes,
+            **self._safety_summary(),
             "min_distance_belief_m": float(np.nanmin(v["d_min"]))
             if n and np.isfinite(v["d_min"]).any()
             else None,

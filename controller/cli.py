@@ -98,6 +98,12 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", metavar="DIR", help="write cycles.npz and a summary here")
     p.add_argument(
+        "--safety",
+        choices=("on", "off"),
+        help="the safety layer every command passes through (default on); "
+        "off shows the strategy's raw method",
+    )
+    p.add_argument(
         "--list-strategies",
         action="store_true",
         help="print the registered strategy names, one per line, and exit",
@@ -136,6 +142,7 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
         "arm": args.arm,
         "arm_listen": tuple(args.arm_listen) if args.arm_listen else None,
         "arm_connect": tuple(args.arm_connect) if args.arm_connect else None,
+        "safety": None if args.safety is None else args.safety == "on",
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
     return load_config(

@@ -117,6 +117,14 @@ class ControllerConfig:
             at each end, too much for every 2 ms cycle on a 2-core machine).
         avoid_arms: Take the other arms' capsules as obstacles; false only
             publishes (the control experiment: the arms may collide).
+        safety: Pass every command through the safety layer
+            (:mod:`controller.safety`); false runs the strategy's raw method
+            (``--safety off``: to show what the method alone does).
+        stale_speed_bound: While the obstacle data is stale, the obstacles
+            are extrapolated and inflated by this bound on the change of their
+            velocity times the data's age [m/s] (:mod:`controller.policy`).
+        blocked_after_s: No task progress this long declares the task
+            blocked: said in the log and the summary, and held still [s].
     """
 
     robot_host: str = "127.0.0.1"
@@ -153,6 +161,9 @@ class ControllerConfig:
     arm_connect: tuple[str, ...] = ()
     arm_publish_every: int = 5
     avoid_arms: bool = True
+    safety: bool = True
+    stale_speed_bound: float = 0.25
+    blocked_after_s: float = 1.0
 
     def __post_init__(self) -> None:
         try:

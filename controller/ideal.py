@@ -16,9 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from controller.command_guard import CommandGuard
 from controller.config import TABLE, ControllerConfig, effective_config
 from controller.model import RobotModel
+from controller.policy import PolicyParams
 from controller.runlog import CycleLog
+from controller.safety import SafetyLayer
 from controller.simulate import simulate
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
@@ -55,6 +58,17 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
         return TaskReference(np.asarray(ref.position), r_start, v_d, zero3)
 
     dt = 1.0 / config.frequency_hz
+    # The networked loop's guard and safety layer (controller.app), so the
+    # ideal run differs from it only by the network and the robot.
+    guard = CommandGuard(description.qd_max, description.qdd_max, dt)
+    safety = (
+        SafetyLayer(
+            description.qd_max, description.qdd_max, description.q_min,
+            description.q_max, dt,
+        )
+        if config.safety
+        else None
+    )  # fmt: skip
     result = simulate(
         strategy,
         model,
@@ -63,6 +77,13 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
         scenario.obstacles_at,
         duration_s=duration,
         dt=dt,
+        guard=guard,
+        safety=safety,
+        policy_params=PolicyParams(
+            stale_after_s=config.stale_after_s,
+            stale_speed_bound=config.stale_speed_bound,
+            blocked_after_s=config.blocked_after_s,
+        ),
     )
     steps = len(result.t)
     cycles = CycleLog(steps, description.dof)
@@ -75,6 +96,7 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
             q=result.q[k],
             qd=qd_measured[k],
             qd_cmd=result.qd[k],
+            qd_strategy=result.qd_strategy[k],
             tcp=result.p_tcp[k],
             tcp_ref=result.p_d[k],
             d_min=result.d_min[k],
@@ -84,8 +106,10 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
             obstacle_age_us=0.0,
             latency_us=0.0,
             skipped=0,
-            stale=0.0,
+            stale=result.stale[k],
             activation=result.a_v[k],
+            filtered=float(np.any(result.qd_strategy[k] != result.qd[k])),
+            blocked=result.blocked[k],
         )
     end = np.asarray(scenario.task.end_position(start))
     model.update(result.q_end)
@@ -97,6 +121,14 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
         "duration_s": duration,
         "min_distance_m": float(np.min(result.d_min)) if steps else None,
         "final_position_error_m": float(np.linalg.norm(model.tcp_position() - end)),
+        "safety": safety is not None,
+        "safety_modified_cycles": None if safety is None else safety.modified_cycles,
+        "safety_infeasible_cycles": None
+        if safety is None
+        else safety.infeasible_cycles,
+        "blocked_s": result.policy.blocked.blocked_s,
+        "blocked_episodes": result.policy.blocked.episodes,
+        "chatter_reversals_per_s": result.policy.chatter.per_second,
         "version": project_version(),
         "config": {TABLE: effective_config(config)},
     }

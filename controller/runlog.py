@@ -13,6 +13,7 @@ column                        shape    meaning
 ``state_seq``                 (N,)     robot cycle counter of the state used
 ``q``, ``qd``                 (N, n)   measured joints [rad], [rad/s]
 ``qd_cmd``                    (N, n)   commanded joint velocity [rad/s]
+``qd_strategy``               (N, n)   the strategy's command, before the layer [rad/s]
 ``tcp``, ``tcp_ref``          (N, 3)   TCP position, and the task's [m]
 ``d_min``                     (N,)     controller's closest distance [m] (inf: none)
 ``clearance``                 (N,)     emulator ground truth [m] (nan: not known)
@@ -23,6 +24,8 @@ column                        shape    meaning
 ``skipped``                   (N,)     states dropped before this one
 ``stale``                     (N,)     1 when the stale policy held the arm
 ``activation``                (N,)     repulsion activation a_v in [0, 1]
+``filtered``                  (N,)     1 when the safety layer changed the command
+``blocked``                   (N,)     1 while the task was held as blocked
 ``wall_s``                    (N,)     wall clock when the command went out [s, epoch]
 ============================  =======  ==========================================
 """
@@ -44,6 +47,7 @@ COLUMNS: Final = {
     "q": -1,
     "qd": -1,
     "qd_cmd": -1,
+    "qd_strategy": -1,
     "tcp": 3,
     "tcp_ref": 3,
     "d_min": 1,
@@ -55,6 +59,8 @@ COLUMNS: Final = {
     "skipped": 1,
     "stale": 1,
     "activation": 1,
+    "filtered": 1,
+    "blocked": 1,
     "wall_s": 1,
 }
 """Column name → width (-1: one per joint)."""

@@ -13,6 +13,7 @@ so this module depends on no scenario format: pass e.g.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Final
@@ -21,9 +22,11 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.arrays import IndexArray, Matrix, Vector
-from controller.command_guard import CommandGuard, GuardVerdict
+from controller.command_guard import CommandGuard
 from controller.loop import ControlStep
 from controller.model import RobotModel
+from controller.policy import CommandKind, CyclePolicy, PolicyParams
+from controller.safety import SafetyLayer
 from controller.strategies.base import AvoidanceStrategy, TaskReference
 from protocol.wire.obstacles import Obstacle
 
@@ -53,6 +56,12 @@ class SimulationResult:
             (:data:`NO_OBSTACLE` if none).
         a_v: Activation factor, shape (K,).
         q_end: Joint positions after the last step [rad], shape (n,).
+        qd_strategy: The strategy's commands before the safety layer
+            [rad/s], shape (K, n).
+        stale: 1 where the obstacle data was stale, shape (K,).
+        blocked: 1 where the task was held as blocked, shape (K,).
+        policy: The cycle policy after the run (its counters: stale
+            episodes, blocked time and episodes, chatter).
     """
 
     t: Vector
@@ -65,6 +74,10 @@ class SimulationResult:
     critical_obstacle: IndexArray
     a_v: Vector
     q_end: Vector
+    qd_strategy: Matrix
+    stale: Vector
+    blocked: Vector
+    policy: CyclePolicy
 
 
 def simulate(
@@ -77,6 +90,9 @@ def simulate(
     duration_s: float,
     dt: float = 0.002,
     guard: CommandGuard | None = None,
+    safety: SafetyLayer | None = None,
+    policy_params: PolicyParams | None = None,
+    age_fn: Callable[[float], float | None] | None = None,
 ) -> SimulationResult:
     """Run the control loop on an ideal robot.
 
@@ -88,10 +104,17 @@ def simulate(
         obstacles_fn: ``t [s] -> obstacles`` in the base frame.
         duration_s: Simulated time [s], > 0.
         dt: Control period [s], > 0 (500 Hz by default).
-        guard: Pass every command through this guard first, as the networked
-            loop does (``controller.app``): speed and acceleration limits on
-            what the arm executes; a blocked command becomes rest. None = the
-            strategy's output as it is.
+        guard: Pass every command through this guard, as the networked loop
+            does (``controller.app``): speed and acceleration limits on what
+            the arm executes; a blocked command becomes rest. None = no limits
+            (the strategy's output as it is, unless the layer changes it).
+        safety: The safety layer every command passes first (None: the raw
+            method), with the same :class:`~controller.policy.CyclePolicy`
+            rules as the networked loop.
+        policy_params: The policy's rules (None: defaults).
+        age_fn: ``t [s] -> age [s]`` of the obstacle data ``obstacles_fn``
+            returns at ``t`` (None: always fresh, age 0); with it a test
+            freezes the feed: return the frozen obstacles and their growing age.
 
     Returns:
         The per-step record.
@@ -108,34 +131,49 @@ def simulate(
         msg = f"q0 must have shape ({n},), got {q.shape}"
         raise ValueError(msg)
     steps = round(duration_s / dt)
-    step = ControlStep(model, strategy)
+    if guard is None:
+        unlimited = [math.inf] * n
+        guard = CommandGuard(unlimited, unlimited, dt)
+    policy = CyclePolicy(ControlStep(model, strategy), guard, safety, policy_params)
+    model.update(q)
+    policy.prepare()
+    policy.reset(np.zeros(n))
     t: Vector = np.arange(steps, dtype=np.float64) * dt
     q_log = np.empty((steps, n))
     qd_log = np.empty((steps, n))
+    qd_strategy = np.empty((steps, n))
     p_log = np.empty((steps, 3))
     r_log = np.empty((steps, 3, 3))
     p_d_log = np.empty((steps, 3))
     d_min = np.empty(steps)
     critical = np.full(steps, NO_OBSTACLE, dtype=np.intp)
     a_v = np.empty(steps)
+    stale = np.zeros(steps)
+    blocked = np.zeros(steps)
+    qd_measured = np.zeros(n)
     for k in range(steps):
         time_s = float(t[k])
         reference = reference_fn(time_s)
-        result = step.compute(q, obstacles_fn(time_s), reference, dt)
-        qd = result.qd
-        if guard is not None:
-            qd, verdict = guard(qd)
-            if verdict is GuardVerdict.BLOCKED:
-                guard.reset(np.zeros(n))
+        age = 0.0 if age_fn is None else age_fn(time_s)
+        decision = policy.cycle(
+            q, qd_measured, obstacles_fn(time_s), age_s=age, reference=reference, dt=dt
+        )
+        # STOP on the ideal arm: at rest within the cycle.
+        qd = decision.qd if decision.kind is CommandKind.SPEEDJ else np.zeros(n)
+        result = decision.step
         q_log[k] = q
         qd_log[k] = qd
+        qd_strategy[k] = qd if result is None else result.qd
         p_log[k] = model.tcp_position()
         r_log[k] = model.tcp_rotation()
         p_d_log[k] = reference.p_d
-        d_min[k] = result.d_min
-        if result.critical_obstacle is not None:
+        d_min[k] = decision.d_min
+        if result is not None and result.critical_obstacle is not None:
             critical[k] = result.critical_obstacle
-        a_v[k] = result.a_v
+        a_v[k] = decision.activation
+        stale[k] = decision.stale
+        blocked[k] = decision.blocked
+        qd_measured = qd
         q = q + qd * dt
     return SimulationResult(
         t=t,
@@ -148,4 +186,8 @@ def simulate(
         critical_obstacle=critical,
         a_v=a_v,
         q_end=q,
+        qd_strategy=qd_strategy,
+        stale=stale,
+        blocked=blocked,
+        policy=policy,
     )

@@ -76,13 +76,17 @@ COMPARISON_SET: Final = (
     "case3",
     "blocked_path",
     "elbow_approach",
+    "elbow_axis_approach",
     "fast_crossing",
     "self_collision",
+    "pinch",
+    "frozen_crossing",
     "iiwa_case2",
     "iiwa_case3",
     "iiwa_blocked_path",
     "iiwa_elbow_approach",
     "iiwa_fast_crossing",
+    "iiwa_frozen_crossing",
     "cell:two_arm_cell",
 )
 """The scenarios of the comparison, by shipped name (each names its robot);
@@ -98,6 +102,8 @@ ROW_KEYS: Final = (
     "robot",
     "scenario",
     "mode",
+    "safety",
+    "rep",
     "min_clearance_m",
     "intrusion_m",
     "contacts",
@@ -113,23 +119,48 @@ ROW_KEYS: Final = (
     "latency_us",
     "watchdog_trips",
     "stale_cycles",
+    "blocked_s",
+    "blocked_episodes",
+    "chatter_reversals_per_s",
+    "peak_joint_speed_near",
     "exit_code",
     "run_dir",
 )
 
 
+NEAR_M: Final = 0.15
+"""``peak_joint_speed_near`` counts cycles whose clearance is under this [m]:
+the safety layer's default influence distance."""
+
+
 @dataclass(frozen=True, slots=True)
 class RunSpec:
-    """One cell of the comparison."""
+    """One cell of the comparison.
+
+    Attributes:
+        scenario: Scenario name (or ``cell:<name>``).
+        strategy: Strategy name.
+        mode: Avoidance mode.
+        safety: The controller's safety layer on (False: the raw method).
+        rep: Repetition, from 1 (the blocked-path outcomes are chaotic).
+    """
 
     scenario: str
     strategy: str
     mode: str
+    safety: bool = True
+    rep: int = 1
 
     @property
     def label(self) -> str:
         """Directory name of the run."""
-        return f"{self.scenario}-{self.strategy}-{self.mode}"
+        raw = "" if self.safety else "-raw"
+        return f"{self.scenario}-{self.strategy}-{self.mode}{raw}-r{self.rep}"
+
+    @property
+    def controller_args(self) -> tuple[str, ...]:
+        """The controller flags the spec asks for."""
+        return ("--safety", "on" if self.safety else "off")
 
 
 def list_strategies() -> list[str]:
@@ -201,12 +232,16 @@ def run_metrics(
         },
         "watchdog_trips": summary.get("watchdog_trips"),
         "stale_cycles": summary.get("stale_cycles"),
+        "blocked_s": summary.get("blocked_s"),
+        "blocked_episodes": summary.get("blocked_episodes"),
+        "chatter_reversals_per_s": summary.get("chatter_reversals_per_s"),
     }
     if t.size < _MIN_SAMPLES:
         out.update(
             time_to_goal_s=None,
             path_deviation_m={"max": None, "rms": None},
             peak_joint_speed=None,
+            peak_joint_speed_near=None,
             peak_jerk=None,
         )
         return out
@@ -221,6 +256,11 @@ def run_metrics(
     }
     qd = cycles["qd"]
     out["peak_joint_speed"] = float(np.abs(qd).max())
+    # Near an obstacle by the emulator's clearance (the truth), else the
+    # controller's own distance where the truth is not known.
+    near_by = cycles.get("clearance", cycles.get("d_min", np.full(t.size, np.inf)))
+    near = np.nan_to_num(near_by, nan=np.inf) < NEAR_M
+    out["peak_joint_speed_near"] = float(np.abs(qd[near]).max()) if near.any() else None
     dt = np.diff(t)
     ok = dt > 0
     if ok.sum() >= 3:  # noqa: PLR2004 (three samples for a second difference)
@@ -297,6 +337,14 @@ def cell_metrics(
         },
         "watchdog_trips": sum(m["watchdog_trips"] or 0 for m in per_arm),
         "stale_cycles": sum(m["stale_cycles"] or 0 for m in per_arm),
+        "blocked_s": _worst([m["blocked_s"] for m in per_arm], max),
+        "blocked_episodes": _worst([m["blocked_episodes"] for m in per_arm], sum),
+        "chatter_reversals_per_s": _worst(
+            [m["chatter_reversals_per_s"] for m in per_arm], max
+        ),
+        "peak_joint_speed_near": _worst(
+            [m["peak_joint_speed_near"] for m in per_arm], max
+        ),
     }
 
 
@@ -314,6 +362,8 @@ def _row(
         "robot": robot,
         "scenario": spec.scenario,
         "mode": spec.mode,
+        "safety": spec.safety,
+        "rep": spec.rep,
         "exit_code": summary.get("controller_exit_code"),
         "run_dir": str(run_dir),
     }
@@ -337,31 +387,75 @@ def _fmt(value: Any, scale: float = 1.0, digits: int = 1) -> str:
     return f"{value * scale:.{digits}f}"
 
 
+def _overview(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """One line per strategy and layer setting, over every scenario, mode and rep.
+
+    ``missed silently``: runs that neither reached the goal nor reported the
+    task blocked; with the layer on it must be 0.
+    """
+    lines = [
+        "| strategy | safety layer | runs | runs with contact | contacts "
+        "| goal reached | blocked (reported) | missed silently "
+        "| min clearance mm | peak q̇ near obstacle rad/s |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    keys = dict.fromkeys((r["strategy"], bool(r.get("safety", True))) for r in rows)
+    for strategy, safety in keys:
+        block = [
+            r for r in rows
+            if r["strategy"] == strategy and bool(r.get("safety", True)) is safety
+        ]  # fmt: skip
+        contacts = [
+            int(r["contacts"] or 0) + int(r["self_contacts"] or 0) for r in block
+        ]
+        goals = sum(bool(r["goal_reached"]) for r in block)
+        blocked = sum(
+            not r["goal_reached"] and bool(r.get("blocked_episodes")) for r in block
+        )
+        silent = sum(
+            not r["goal_reached"] and not r.get("blocked_episodes") for r in block
+        )
+        clearance = _worst([r["min_clearance_m"] for r in block], min)
+        near = _worst([r.get("peak_joint_speed_near") for r in block], max)
+        lines.append(
+            f"| {strategy} | {'on' if safety else 'off'} | {len(block)} "
+            f"| {sum(c > 0 for c in contacts)} | {sum(contacts)} "
+            f"| {goals}/{len(block)} | {blocked} | {silent} "
+            f"| {_fmt(clearance, 1e3)} | {_fmt(near, 1, 2)} |"
+        )
+    return lines
+
+
 def write_markdown(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """``compare.md``: one table per scenario, a row per strategy and mode."""
-    lines = ["# Strategy comparison", ""]
+    """``compare.md``: the overview, then a table per scenario (a row per run)."""
+    lines = ["# Strategy comparison", "", "## Overview", "", *_overview(rows), ""]
     for scenario in dict.fromkeys(r["scenario"] for r in rows):
         block = [r for r in rows if r["scenario"] == scenario]
         lines += [
             f"## {scenario} ({block[0]['robot']})",
             "",
-            "| strategy | mode | min clearance mm | intrusion mm | contacts "
-            "| self clearance mm / contacts | goal "
-            "| time to goal s | path dev max / rms mm | peak q̇ rad/s | jerk p99 "
-            "rad/s³ | compute p50/p99 µs |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| strategy | mode | layer | rep | min clearance mm | intrusion mm "
+            "| contacts | self clearance mm / contacts | goal | blocked s "
+            "| time to goal s | path dev max / rms mm | peak q̇ rad/s "
+            "| chatter /s | jerk p99 rad/s³ | compute p50/p99 µs |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in block:
             dev = r["path_deviation_m"] or {}
             comp = r["compute_us"] or {}
             lines.append(
-                f"| {r['strategy']} | {r['mode']} | {_fmt(r['min_clearance_m'], 1e3)} "
+                f"| {r['strategy']} | {r['mode']} "
+                f"| {'on' if r.get('safety', True) else 'off'} | {r.get('rep', 1)} "
+                f"| {_fmt(r['min_clearance_m'], 1e3)} "
                 f"| {_fmt(r['intrusion_m'], 1e3)} | {r['contacts']} "
                 f"| {_fmt(r['min_self_clearance_m'], 1e3)} / {r['self_contacts']} "
                 f"| {'yes' if r['goal_reached'] else 'no'} "
+                f"| {_fmt(r.get('blocked_s'), 1, 1)} "
                 f"| {_fmt(r['time_to_goal_s'], 1, 2)} "
                 f"| {_fmt(dev.get('max'), 1e3)} / {_fmt(dev.get('rms'), 1e3)} "
-                f"| {_fmt(r['peak_joint_speed'], 1, 2)} | {_fmt(r['peak_jerk'], 1, 0)} "
+                f"| {_fmt(r['peak_joint_speed'], 1, 2)} "
+                f"| {_fmt(r.get('chatter_reversals_per_s'), 1, 1)} "
+                f"| {_fmt(r['peak_jerk'], 1, 0)} "
                 f"| {_fmt(comp.get('p50'), 1, 0)} / {_fmt(comp.get('p99'), 1, 0)} |"
             )
         lines.append("")
@@ -438,6 +532,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--scenarios", help="comma list (default: the comparison set)")
     p.add_argument("--strategies", help="comma list (default: every registered)")
     p.add_argument("--modes", default="I", help="comma list of I, II, III (I)")
+    p.add_argument(
+        "--safety",
+        choices=("on", "off", "both"),
+        default="both",
+        help="the controllers' safety layer: on, off (the raw methods) or both "
+        "side by side (default)",
+    )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="runs of each cell (the blocked-path outcomes are chaotic; "
+        "make compare uses 3)",
+    )
     p.add_argument("--margin", type=float, default=DEFAULT_MARGIN_M, help="[m]")
     p.add_argument("--out", metavar="DIR", help="default runs/compare/<timestamp>")
     p.add_argument("--runs-root", default="runs/compare", metavar="DIR")
@@ -465,11 +573,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"skip {name}: {exc}")  # noqa: T201
             continue
         available.append((name, scenario.robot, scenario.duration_s))
+    if args.repeats < 1:
+        p.error("--repeats must be >= 1")
+    settings = {"on": (True,), "off": (False,), "both": (True, False)}[args.safety]
     specs = [
-        (RunSpec(name, strategy, mode), robot, duration)
+        (RunSpec(name, strategy, mode, safety, rep), robot, duration)
         for name, robot, duration in available
         for strategy in strategies
         for mode in modes
+        for safety in settings
+        for rep in range(1, args.repeats + 1)
     ]
     rows: list[dict[str, Any]] = []
     for i, (spec, robot, duration) in enumerate(specs, 1):
@@ -483,6 +596,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         mode=spec.mode,
                         strategy=spec.strategy,
                         out=str(run_dir),
+                        controller_args=spec.controller_args,
                     ),
                     status_stream=io.StringIO(),
                 )
@@ -494,6 +608,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         strategy=spec.strategy,
                         out=str(run_dir),
                         plots=False,
+                        controller_args=spec.controller_args,
                     ),
                     status_stream=io.StringIO(),
                 )
@@ -504,7 +619,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         rows.append(row)
         print(  # noqa: T201 (the status line)
-            f"[{i}/{len(specs)}] {spec.scenario} {spec.strategy} {spec.mode}: "
+            f"[{i}/{len(specs)}] {spec.label}: "
             f"clearance {_fmt(row['min_clearance_m'], 1e3)} mm, contacts "
             f"{row['contacts']}, goal {'yes' if row['goal_reached'] else 'no'}, "
             f"compute p99 {_fmt((row['compute_us'] or {}).get('p99'), 1, 0)} µs "

@@ -193,6 +193,62 @@ def _wait_ready(p: _Process) -> str:
     return next(line for line in p.lines if "ready:" in line)
 
 
+class _FeedFreeze:
+    """Freeze the feed process (SIGSTOP) for a while on the scenario clock.
+
+    The scenario's ``feed_freeze = [at_s, for_s]``: at scenario time ``at_s``
+    the feed stops publishing, as a hung sensor would; the emulator's ground
+    truth goes on moving. :meth:`release` (also on the way out) continues it.
+    """
+
+    def __init__(
+        self, proc: subprocess.Popen[str], start_at_ns: int, at_s: float, for_s: float
+    ) -> None:
+        self._proc = proc
+        self._freeze_ns = start_at_ns + int(at_s * 1e9)
+        self._for_s = for_s
+        self._done = threading.Event()
+        self._lock = threading.Lock()
+        self._frozen = False
+        self.froze_at_ns: int | None = None
+        self.thawed_at_ns: int | None = None
+        self._thread = threading.Thread(
+            target=self._run, name="feed-freeze", daemon=True
+        )
+        self._thread.start()
+
+    def _signal(self, sig: signal.Signals) -> bool:
+        if self._proc.poll() is not None:
+            return False
+        self._proc.send_signal(sig)
+        return True
+
+    def _run(self) -> None:
+        wait_s = (self._freeze_ns - time.time_ns()) / 1e9
+        if self._done.wait(max(0.0, wait_s)):
+            return
+        with self._lock:
+            if self._done.is_set() or not self._signal(signal.SIGSTOP):
+                return
+            self._frozen = True
+            self.froze_at_ns = time.time_ns()
+        log.warning(
+            "feed frozen (SIGSTOP) for %.1f s, as the scenario asks", self._for_s
+        )
+        self._done.wait(self._for_s)
+        self.release()
+
+    def release(self) -> None:
+        """Continue the feed now if it is frozen; no freeze after this."""
+        with self._lock:
+            self._done.set()
+            if self._frozen:
+                self._signal(signal.SIGCONT)
+                self._frozen = False
+                self.thawed_at_ns = time.time_ns()
+                log.warning("feed continued (SIGCONT)")
+
+
 def _stop(p: _Process, timeout_s: float = 10.0) -> int:
     if p.proc.poll() is None:
         p.proc.send_signal(signal.SIGTERM)
@@ -301,6 +357,7 @@ def launch(
     scenario_arg = scenario.source_path or options.scenario
     processes: list[_Process] = []
     summary: dict[str, Any] = {}
+    freeze: _FeedFreeze | None = None
     try:
         # The start instant must be known before the emulator and feed start.
         start_at_ns = time.time_ns() + int(START_LEAD_S * 1e9)
@@ -398,6 +455,8 @@ def launch(
             status,
         )
         processes.append(controller)
+        if scenario.feed_freeze is not None:
+            freeze = _FeedFreeze(feed.proc, start_at_ns, *scenario.feed_freeze)
         if time.time_ns() > start_at_ns:
             log.warning("processes were ready only after the scenario start")
         if while_running is not None:
@@ -422,6 +481,13 @@ def launch(
         status.done()
         summary["controller_exit_code"] = code
     finally:
+        if freeze is not None:  # a stopped feed would not see SIGTERM
+            freeze.release()
+            summary["feed_frozen_s"] = (
+                None
+                if freeze.froze_at_ns is None or freeze.thawed_at_ns is None
+                else (freeze.thawed_at_ns - freeze.froze_at_ns) / 1e9
+            )
         for p in reversed(processes):
             if p.name != "controller":
                 summary[f"{p.name}_exit_code"] = _stop(p)

@@ -61,6 +61,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="a parameter of the active strategy, for the controller (repeatable; "
         "the keys: docs/configuration.md)",
     )
+    p.add_argument(
+        "--safety",
+        choices=("on", "off"),
+        default="on",
+        help="the controller's safety layer (default on); off runs the "
+        "strategy's raw method",
+    )
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
@@ -77,9 +84,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         duration_s=args.duration,
         out=args.out,
         runs_root=args.runs_root,
-        controller_args=shared
-        + sets(args.controller_set)
-        + tuple(x for item in args.strategy_set for x in ("--strategy-set", item)),
+        controller_args=(
+            *shared,
+            "--safety",
+            args.safety,
+            *sets(args.controller_set),
+            *(x for item in args.strategy_set for x in ("--strategy-set", item)),
+        ),
         emulator_args=shared + sets(args.emulator_set),
         feed_args=shared + sets(args.feed_set),
         plots=not args.no_plots,

@@ -462,6 +462,10 @@ class Scenario:
         task: What the TCP does.
         obstacles: The obstacles, ids unique.
         feed_rate_hz: Rate the obstacle feed publishes at [Hz].
+        feed_freeze: ``(at_s, for_s)``: the launcher freezes the feed process
+            (SIGSTOP) at scenario time ``at_s`` for ``for_s`` seconds, while
+            the obstacles go on moving in the emulator's ground truth; None =
+            never. A fault to test the controller's stale-data policy with.
         source_path: The file it was read from, if any.
     """
 
@@ -473,6 +477,7 @@ class Scenario:
     task: Task
     obstacles: tuple[ObstacleSpec, ...]
     feed_rate_hz: float = DEFAULT_FEED_RATE_HZ
+    feed_freeze: tuple[float, float] | None = None
     source_path: str | None = None
 
     def obstacles_at(self, t: float) -> tuple[Obstacle, ...]:

@@ -321,6 +321,7 @@ _TOP_KEYS: Final = (
     "q0",
     "duration_s",
     "feed_rate_hz",
+    "feed_freeze",
     "task",
     "obstacles",
 )
@@ -448,6 +449,16 @@ class _ScenarioReader(_Reader):
             low=FEED_RATE_MIN_HZ,
             high=FEED_RATE_MAX_HZ,
         )
+        freeze: tuple[float, float] | None = None
+        if "feed_freeze" in doc:
+            at_s, for_s = self.numbers(doc["feed_freeze"], "feed_freeze", 2)
+            if not (0.0 <= at_s < duration_s and 0.0 < for_s <= MAX_DURATION_S):
+                raise self.fail(
+                    "feed_freeze",
+                    f"[at_s, for_s] needs 0 <= at_s < duration_s ({duration_s:g}) "
+                    f"and for_s > 0, got [{at_s:g}, {for_s:g}]",
+                )
+            freeze = (at_s, for_s)
         task_doc = doc.get("task", {"kind": TaskKind.HOLD.value})
         if not isinstance(task_doc, dict):
             raise self.fail("task", "must be a table ([task])")
@@ -476,6 +487,7 @@ class _ScenarioReader(_Reader):
             task=task,
             obstacles=obstacles,
             feed_rate_hz=rate,
+            feed_freeze=freeze,
             source_path=source_path,
         )
 

@@ -32,8 +32,12 @@ STALE_AFTER_S = 0.1  # the controller's default
 FAULT_AT_S = 5.0  # after launch: 4 s start margin plus ~1 s into case 2
 
 
-def _run(tmp_path: Path, hook: Any, scenario: str = "case2") -> dict[str, Any]:
-    options = RunOptions(scenario=scenario, out=str(tmp_path), plots=False)
+def _run(
+    tmp_path: Path, hook: Any, scenario: str = "case2", *extra: str
+) -> dict[str, Any]:
+    options = RunOptions(
+        scenario=scenario, out=str(tmp_path), plots=False, controller_args=extra
+    )
     summary: dict[str, Any] = launch(options, while_running=hook)
     return summary
 
@@ -122,7 +126,8 @@ def test_feed_killed_and_restarted_avoidance_resumes(tmp_path: Path) -> None:
     assert s["robot_at_rest_at_exit"]
 
 
-def test_feed_frozen_then_thawed_avoidance_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("safety", ["on", "off"])
+def test_feed_frozen_then_thawed_avoidance_resumes(tmp_path: Path, safety: str) -> None:
     marks: dict[str, float] = {}
 
     def freeze(procs: RunProcesses) -> None:
@@ -134,7 +139,7 @@ def test_feed_frozen_then_thawed_avoidance_resumes(tmp_path: Path) -> None:
         feed.send_signal(signal.SIGCONT)
         marks["continued"] = time.time()
 
-    s = _run(tmp_path, freeze)
+    s = _run(tmp_path, freeze, "case2", "--safety", safety)
     assert s["controller_exit_code"] == 0, s["stopped_by"]
     c = _cycles(tmp_path)
     stale = c["stale"] > 0
@@ -147,9 +152,15 @@ def test_feed_frozen_then_thawed_avoidance_resumes(tmp_path: Path) -> None:
     log.info(
         f"resumed {(c['wall_s'][resumed] - marks['continued']) * 1e3:.0f} ms after"
     )
-    # While stale the arm decelerates to rest at the stop deceleration.
-    at_rest = np.abs(c["qd"][first_stale:resumed]).max(axis=1) < 1e-6
-    assert at_rest.any(), "the arm came to rest while the feed was frozen"
+    if safety == "off":
+        # The raw stale rule: decelerate to rest at the stop deceleration.
+        at_rest = np.abs(c["qd"][first_stale:resumed]).max(axis=1) < 1e-6
+        assert at_rest.any(), "the arm came to rest while the feed was frozen"
+    else:
+        # The layer gives the task up but keeps the arm clear of the sphere
+        # as extrapolated and inflated while the data age (docs/safety.md):
+        # it may move away instead of resting. Its changes are counted.
+        assert s["safety_modified_cycles"] > 0
     _assert_commands_within_limits(c)
     assert s["contacts"] == 0
 

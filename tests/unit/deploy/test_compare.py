@@ -89,10 +89,22 @@ def test_markdown_and_plots_are_written(tmp_path: Path) -> None:
         "peak_joint_speed": 1.2,
         "peak_jerk": 3000.0,
         "compute_us": {"p50": 100.0, "p99": 250.0},
+        "safety": True,
+        "rep": 1,
+        "blocked_s": 0.0,
+        "blocked_episodes": 0,
+        "peak_joint_speed_near": 0.4,
     }
-    write_markdown([row], tmp_path / "compare.md")
+    raw = {**row, "safety": False, "goal_reached": False, "contacts": 2, "rep": 2}
+    blocked = {**row, "goal_reached": False, "blocked_s": 1.5, "blocked_episodes": 1}
+    write_markdown([row, raw, blocked], tmp_path / "compare.md")
     text = (tmp_path / "compare.md").read_text()
-    assert "| s | I | 80.0 | 0.0 | 0 | 30.0 / 0 | yes | 4.50 | 100.0 / 50.0 |" in text
+    # The overview: layer on (2 runs, one blocked and said so), layer off
+    # (a silent miss with contacts).
+    assert "| s | on | 2 | 0 | 0 | 1/2 | 1 | 0 | 80.0 | 0.40 |" in text
+    assert "| s | off | 1 | 1 | 2 | 0/1 | 0 | 1 | 80.0 | 0.40 |" in text
+    assert "| s | I | on | 1 | 80.0 | 0.0 | 0 | 30.0 / 0 | yes | 0.0 | 4.50 |" in text
+    assert "| s | I | on | 1 | 80.0 | 0.0 | 0 | 30.0 / 0 | no | 1.5 |" in text
     paths = write_plots([row], tmp_path)
     assert [p.name for p in paths] == [
         "clearance.png",

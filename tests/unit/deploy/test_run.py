@@ -42,6 +42,8 @@ def test_strategy_and_process_sets_reach_the_right_command_lines(
     assert options.controller_args == (
         "--config",
         "deploy.toml",
+        "--safety",
+        "on",
         "--set",
         "stale_after_s=0.2",
         "--strategy-set",

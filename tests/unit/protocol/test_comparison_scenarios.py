@@ -41,6 +41,8 @@ COMPARISON = [
     "elbow_approach",
     "elbow_axis_approach",
     "fast_crossing",
+    "frozen_crossing",
+    "pinch",
     "self_collision",
 ]
 FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
@@ -325,3 +327,35 @@ def test_self_collision_drives_the_wrist_onto_the_shoulder() -> None:
     assert match is not None
     stated = [float(v) for v in match.group(1).split(",")]
     assert np.allclose(stated, qs[-1], atol=0.01)
+
+
+# ------------------------------------------------------------------ pinch
+def test_pinch_leaves_a_narrow_open_path_between_two_influence_zones() -> None:
+    scenario = load_scenario("pinch")
+    near, far = sorted(
+        scenario.obstacles_at(0.0), key=lambda o: abs(o.position[0] + 0.4919)
+    )
+    gap = abs(near.position[0] - far.position[0]) - near.size[0] - far.size[0]
+    assert gap == pytest.approx(0.2)  # < 2 x 0.15 m, any strategy's margin
+    qs = follow(scenario)
+    closest = min(float(clearances(q, scenario.obstacles_at(0.0)).min()) for q in qs)
+    # Open for a layer that keeps 0.02 m, but only just.
+    assert 0.02 < closest < 0.04
+    assert f"{closest:.3f} m between the arm" in scenario.description
+
+
+# ------------------------------------------------------------------ frozen crossing
+def test_frozen_crossing_hits_an_arm_stopped_when_the_feed_froze() -> None:
+    scenario = load_scenario("frozen_crossing")
+    assert scenario.feed_freeze == (1.0, 1.5)
+    q0 = np.array(scenario.q0)
+
+    def at_rest(t: float) -> float:
+        return float(clearances(q0, scenario.obstacles_at(t)).min())
+
+    assert at_rest(1.0) == pytest.approx(0.202, abs=1e-3)  # when it freezes
+    times = np.arange(0.0, scenario.duration_s, 0.01)
+    first = next(t for t in times if at_rest(float(t)) <= 0.0)
+    assert first == pytest.approx(2.35, abs=0.011)  # inside the freeze
+    assert at_rest(2.5) < 0.0  # still inside when the feed comes back
+    assert min(at_rest(float(t)) for t in times) < -0.1  # swept through

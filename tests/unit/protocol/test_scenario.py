@@ -47,11 +47,18 @@ COMPARISON_UR5E = [
     "elbow_approach",
     "elbow_axis_approach",
     "fast_crossing",
+    "frozen_crossing",
+    "pinch",
     "self_collision",
 ]
 # Reach the elbow (or block the path) on purpose: checked in test_iiwa_scenarios.py,
 # not by this file's keep-clear tests.
-COMPARISON_IIWA7 = ["iiwa_blocked_path", "iiwa_elbow_approach", "iiwa_fast_crossing"]
+COMPARISON_IIWA7 = [
+    "iiwa_blocked_path",
+    "iiwa_elbow_approach",
+    "iiwa_fast_crossing",
+    "iiwa_frozen_crossing",
+]
 """The UR5e comparison set; its own tests: ``test_comparison_scenarios.py``."""
 FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 FD_STEP_S = 1e-6

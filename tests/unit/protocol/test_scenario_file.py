@@ -128,6 +128,24 @@ BAD: list[tuple[str, str, str | None, str]] = [
     ("rate too high", make(top="feed_rate_hz = 1000.0"), "feed_rate_hz", "<= 500"),
     ("rate too low", make(top="feed_rate_hz = 0.5"), "feed_rate_hz", ">= 1"),
     (
+        "freeze after the end",
+        make(top="feed_freeze = [5.0, 1.0]"),
+        "feed_freeze",
+        "at_s",
+    ),
+    (
+        "freeze of no time",
+        make(top="feed_freeze = [1.0, 0.0]"),
+        "feed_freeze",
+        "for_s > 0",
+    ),
+    (
+        "freeze of one number",
+        make(top="feed_freeze = [1.0]"),
+        "feed_freeze",
+        "2 numbers",
+    ),
+    (
         "unknown robot",
         make(top='robot = "ur10"'),
         "robot",
@@ -508,11 +526,14 @@ def test_defaults_and_name_from_the_file(tmp_path: Path) -> None:
     assert scenario.robot == "ur5e"
     assert scenario.duration_s == 3.0
     assert scenario.feed_rate_hz == 100.0
+    assert scenario.feed_freeze is None
     assert scenario.task == Task(TaskKind.HOLD, 3.0)
     assert scenario.obstacles == ()
     assert scenario.obstacles_at(1.0) == ()
     named = parse_scenario(make(top='name = "other"\nrobot = "UR5e"'))
     assert named.name == "other"
+    frozen = parse_scenario(make(top="feed_freeze = [1.5, 0.5]"))
+    assert frozen.feed_freeze == (1.5, 0.5)
     assert named.robot == "ur5e"
     assert named.source_path is None
 

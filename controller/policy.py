@@ -1,0 +1,541 @@
+r"""The per-cycle decision, one pure object for every way the controller runs.
+
+Theory of operation
+-------------------
+:class:`CyclePolicy` turns one cycle's inputs (the measured state, the latest
+obstacles and their age, the task reference) into the command that leaves for
+the robot, with the mode and the diagnostics. The networked loop
+(``controller.app``), the in-process simulation (:mod:`controller.simulate`)
+and the ideal run (``controller.ideal``) all call it, so the rules below hold
+the same way in each, and they are unit-tested without processes:
+
+1. **Strategy.** :class:`~controller.loop.ControlStep` updates the model,
+   measures the distances and asks the strategy for ``qd_strategy``.
+2. **Stale data** (older than ``stale_after_s``, or none yet). Without the
+   safety layer the arm is stopped where it is (``STOP``: the robot
+   decelerates), as the raw methods did. With the layer the task is given up
+   (the desired command is rest) but the obstacles are not: each is
+   extrapolated from its last pose and velocity to now,
+   ``p + v * age``, and its size inflated by ``stale_speed_bound * age``
+   (capped at ``stale_horizon_s``): the set covers every obstacle whose
+   velocity has changed by at most ``stale_speed_bound`` since the last scene.
+   The inflation's growth rate enters the dampers as an approach speed, so the
+   arm comes to rest *away* from a moving obstacle, not in its path.
+3. **Safety layer** (:mod:`controller.safety`, on by default): the desired
+   command is replaced by the closest one that keeps every robot-obstacle and
+   robot-self pair's velocity damper, the joint limits, the near-obstacle
+   speed cap and the acceleration bound.
+4. **Blocked** (:class:`BlockedMonitor`): when the command's progress along
+   the task stays near zero for ``blocked_after_s`` while the task is not done,
+   the task is *blocked*: said once in words (an event), counted, timed. With
+   the layer the arm then holds still (the desired command is rest) until the
+   strategy's command, filtered, makes progress again for ``release_after_s``
+   (hysteresis: no oscillation between pushing and giving way).
+5. **Guard** (:class:`~controller.command_guard.CommandGuard`): the last,
+   strategy-independent check (finite, speed, acceleration). A non-finite
+   command becomes ``STOP``.
+
+Everything the caller should log comes back as ``events`` (sentences), so the
+policy itself does no I/O and reads no clock.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Final, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+
+from controller.arrays import Vector
+from controller.command_guard import CommandGuard, GuardVerdict
+from controller.loop import ControlStep
+from controller.safety import (
+    PairRows,
+    SafetyLayer,
+    SafetyResult,
+    rows_from_scene,
+    rows_from_self,
+    stack,
+)
+from controller.self_collision import SelfCollision
+from controller.strategies.base import StepResult, TaskReference
+from protocol.wire.obstacles import Obstacle, Shape
+
+__all__ = [
+    "BlockedMonitor",
+    "ChatterMeter",
+    "CommandKind",
+    "CycleDecision",
+    "CyclePolicy",
+    "PolicyParams",
+    "extrapolate",
+]
+
+
+PROGRESS_GAIN: Final = 2.0
+"""``k`` of the task's pull back onto its reference in the progress ratio
+[1/s]: 10 mm behind asks for 20 mm/s."""
+NO_TASK_SPEED: Final = 0.005
+"""A task asking for less TCP speed than this asks for nothing [m/s]."""
+
+
+_TIME_EPS_S: Final = 1e-9
+"""Slack on durations summed from cycle lengths (0.1 s ten times is < 1 s)."""
+
+
+class CommandKind(enum.Enum):
+    """How the command is to be executed by the robot."""
+
+    SPEEDJ = "speedj"
+    """Track ``qd`` (the robot ramps at the command acceleration)."""
+    STOP = "stop"
+    """Decelerate to rest at the stop deceleration; ``qd`` is zero."""
+
+
+@dataclass(frozen=True, slots=True)
+class PolicyParams:
+    """The rules of :class:`CyclePolicy`.
+
+    Attributes:
+        stale_after_s: Obstacle data older than this is stale [s].
+        stale_speed_bound: Assumed bound on how much an obstacle's velocity
+            can change while its data is stale [m/s]: the stale obstacles are
+            inflated by it times the data's age.
+        stale_horizon_s: The inflation stops growing at this age [s] (then
+            it is ``stale_speed_bound * stale_horizon_s``); by then the arm has
+            long been brought to rest.
+        blocked_after_s: Progress below ``progress_threshold`` this long
+            declares the task blocked [s].
+        release_after_s: Blocked, the strategy's filtered command must make
+            progress above ``release_threshold`` this long to resume [s].
+        progress_threshold: Progress ratio under which the task is held
+            (see :class:`BlockedMonitor`).
+        release_threshold: Progress ratio over which a held task may resume.
+        task_tolerance_m: A TCP within this of its reference has nothing left
+            to do: never blocked [m].
+        chatter_speed: A joint velocity reversal counts as chatter when the
+            command is faster than this on both sides [rad/s].
+        chatter_distance: ... and an obstacle is closer than this [m].
+        arm_reach_m: Bound on any capsule point's distance from any joint
+            axis [m]: how fast a self distance can shrink,
+            ``2 * reach * sum |qd_j|``, so the self pairs are measured only
+            when one may have come within the layer's influence distance.
+    """
+
+    stale_after_s: float = 0.1
+    stale_speed_bound: float = 0.25
+    stale_horizon_s: float = 1.0
+    blocked_after_s: float = 1.0
+    release_after_s: float = 0.5
+    progress_threshold: float = 0.1
+    release_threshold: float = 0.5
+    task_tolerance_m: float = 0.005
+    chatter_speed: float = 0.05
+    chatter_distance: float = 0.15
+    arm_reach_m: float = 1.5
+
+    def __post_init__(self) -> None:
+        for name in (
+            "stale_after_s",
+            "stale_speed_bound",
+            "stale_horizon_s",
+            "blocked_after_s",
+            "release_after_s",
+            "task_tolerance_m",
+            "chatter_speed",
+            "chatter_distance",
+            "arm_reach_m",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                msg = f"{name} must be finite and >= 0, got {value}"
+                raise ValueError(msg)
+        if not 0.0 <= self.progress_threshold < self.release_threshold <= 1.0:
+            msg = (
+                "need 0 <= progress_threshold < release_threshold <= 1, got "
+                f"{self.progress_threshold}, {self.release_threshold}"
+            )
+            raise ValueError(msg)
+
+
+def extrapolate(
+    obstacles: Sequence[Obstacle], age_s: float, speed_bound: float, horizon_s: float
+) -> tuple[Obstacle, ...]:
+    """The obstacles as they may be ``age_s`` after they were seen.
+
+    Each centre moves on at its last velocity, ``p + v * age``; each size grows
+    by ``speed_bound * min(age, horizon)`` (a sphere's and a capsule's radius,
+    a box's half extents: a superset of the box swept by that sphere). The
+    result contains the obstacle wherever it is now, provided its velocity has
+    not changed by more than ``speed_bound`` since (and the age is within the
+    horizon).
+
+    Args:
+        obstacles: The last obstacles received, base frame.
+        age_s: Their age [s], >= 0.
+        speed_bound: Bound on the change of velocity [m/s].
+        horizon_s: Age after which the inflation stops growing [s].
+
+    Returns:
+        The extrapolated, inflated obstacles (same ids, shapes and velocities).
+    """
+    grow = speed_bound * min(max(age_s, 0.0), horizon_s)
+    out = []
+    for o in obstacles:
+        vx, vy, vz = o.velocity
+        px, py, pz = o.position
+        position = (px + vx * age_s, py + vy * age_s, pz + vz * age_s)
+        if o.shape is Shape.CAPSULE:
+            size = (o.size[0] + grow, *o.size[1:])
+        else:
+            size = tuple(s + grow for s in o.size)
+        out.append(replace(o, position=position, size=size))
+    return tuple(out)
+
+
+class BlockedMonitor:
+    r"""Tells a task held at a standoff from one that is moving, with hysteresis.
+
+    The *progress ratio* of a command ``qd`` is the TCP velocity it gives,
+    ``v = J_p qd``, projected on the velocity the task asks for, the planned
+    velocity plus a pull back onto the reference,
+    ``v_task = v_d + k (p_d - p)`` (``k`` = :data:`PROGRESS_GAIN`):
+    ``rho = (v . v_task) / |v_task|^2`` (1: full progress, 0: none, negative:
+    pushed back; 1 when the task asks for less than :data:`NO_TASK_SPEED`).
+    It is measured the same way for every strategy, from the task alone, so a
+    strategy's own idea of its nominal command cannot hide a stall. A ratio
+    below ``progress_threshold`` for
+    ``blocked_after_s`` while the TCP is farther than ``task_tolerance_m``
+    from its reference makes the task *blocked*; a ratio of the strategy's
+    own (filtered) command above ``release_threshold`` for
+    ``release_after_s`` releases it.
+
+    Attributes:
+        blocked: Whether the task is held now.
+        episodes: Times the task became blocked.
+        blocked_s: Time spent blocked [s].
+    """
+
+    def __init__(self, params: PolicyParams) -> None:
+        self.params = params
+        self.blocked = False
+        self.episodes = 0
+        self.blocked_s = 0.0
+        self._below_s = 0.0
+        self._above_s = 0.0
+
+    @staticmethod
+    def progress(
+        tcp_jacobian: npt.NDArray[np.float64],
+        qd: Vector,
+        reference: TaskReference,
+        p_tcp: Vector,
+    ) -> float:
+        """The progress ratio of ``qd`` toward ``reference`` from ``p_tcp`` [m].
+
+        Args:
+            tcp_jacobian: TCP Jacobian ``[J_p; J_r]``, base frame, (6, n).
+            qd: The command [rad/s], (n,).
+            reference: The task reference this cycle.
+            p_tcp: The TCP position, base frame [m], (3,).
+        """
+        v_task = reference.v_d + PROGRESS_GAIN * (reference.p_d - p_tcp)
+        norm2 = float(v_task @ v_task)
+        if norm2 < NO_TASK_SPEED**2:
+            return 1.0
+        return float((tcp_jacobian[:3] @ qd) @ v_task) / norm2
+
+    def update(self, dt: float, error_m: float, ratio: float) -> str | None:
+        """Account one cycle; returns ``"blocked"`` or ``"released"`` on a change.
+
+        Args:
+            dt: The cycle's length [s].
+            error_m: TCP distance to its reference [m].
+            ratio: The progress ratio: of the command sent while free, of the
+                strategy's filtered command while blocked.
+        """
+        p = self.params
+        if self.blocked:
+            self.blocked_s += dt
+            self._above_s = self._above_s + dt if ratio > p.release_threshold else 0.0
+            released = self._above_s >= p.release_after_s - _TIME_EPS_S
+            if released or error_m <= p.task_tolerance_m:
+                self.blocked = False
+                self._below_s = 0.0
+                return "released"
+            return None
+        stuck = error_m > p.task_tolerance_m and ratio < p.progress_threshold
+        self._below_s = self._below_s + dt if stuck else 0.0
+        if self._below_s >= p.blocked_after_s - _TIME_EPS_S:
+            self.blocked = True
+            self.episodes += 1
+            self._above_s = 0.0
+            return "blocked"
+        return None
+
+
+class ChatterMeter:
+    """Joint velocity sign reversals near obstacles, per second spent near them.
+
+    A reversal is a joint's command changing sign between two commands both
+    faster than ``speed`` [rad/s] (in between it may pass through slower
+    ones), while the smallest distance is under ``distance`` [m].
+
+    Attributes:
+        reversals: Reversals counted.
+        near_s: Time spent near an obstacle [s].
+    """
+
+    def __init__(self, dof: int, speed: float, distance: float) -> None:
+        self.speed = speed
+        self.distance = distance
+        self._sign = np.zeros(dof)
+        self.reversals = 0
+        self.near_s = 0.0
+
+    def update(self, dt: float, qd: Vector, d_min: float) -> None:
+        """Account one command [rad/s] at clearance ``d_min`` [m]."""
+        fast = np.abs(qd) > self.speed
+        sign = np.where(fast, np.sign(qd), 0.0)
+        if d_min < self.distance:
+            self.near_s += dt
+            flipped = fast & (self._sign != 0.0) & (sign != self._sign)
+            self.reversals += int(np.count_nonzero(flipped))
+        self._sign = np.where(fast, sign, self._sign)
+
+    @property
+    def per_second(self) -> float:
+        """Reversals per second near obstacles (0 if never near)."""
+        return self.reversals / self.near_s if self.near_s > 0.0 else 0.0
+
+
+class CycleDecision(NamedTuple):
+    """What to send this cycle, and why.
+
+    Attributes:
+        qd: The command [rad/s], shape (n,) (zeros for ``STOP``).
+        kind: How the robot executes it.
+        stale: The obstacle data was stale.
+        blocked: The task is held (blocked).
+        d_min: Smallest robot-obstacle distance the controller saw [m]
+            (``nan`` when none was computed).
+        activation: The strategy's activation ``a_v`` (``nan`` if stale
+            without the layer).
+        step: The strategy's result (None when it was not asked).
+        safety: The layer's result (None without the layer).
+        events: Sentences for the log: what changed this cycle.
+    """
+
+    qd: Vector
+    kind: CommandKind
+    stale: bool
+    blocked: bool
+    d_min: float
+    activation: float
+    step: StepResult | None
+    safety: SafetyResult | None
+    events: tuple[str, ...]
+
+
+class CyclePolicy:
+    """The controller's per-cycle rules (module docstring), one instance per run.
+
+    Args:
+        step: The kinematics-and-strategy step.
+        guard: The command guard (its ``previous`` is the acceleration base).
+        safety: The safety layer; None runs the raw method (``--safety off``).
+        params: The rules' parameters.
+        self_collision: Self pairs for the layer; None builds them from the
+            model at the first cycle (for robots that have any).
+
+    Attributes:
+        stale_cycles: Cycles with stale obstacle data.
+        stale_episodes: Times the data went stale.
+        blocked: The blocked-task monitor (episodes, time).
+        chatter: The chatter meter.
+    """
+
+    def __init__(
+        self,
+        step: ControlStep,
+        guard: CommandGuard,
+        safety: SafetyLayer | None,
+        params: PolicyParams | None = None,
+        self_collision: SelfCollision | None = None,
+    ) -> None:
+        self.step = step
+        self.guard = guard
+        self.safety = safety
+        self.params = params if params is not None else PolicyParams()
+        self._self = self_collision
+        self._self_slack_m = -1.0
+        """How far the nearest self pair is known to be outside the influence
+        distance [m], shrunk every cycle by what the arm's motion may take off
+        it; the self pairs are measured again when it runs out."""
+        n = step.model.n
+        self._zero = np.zeros(n)
+        self.stale_cycles = 0
+        self.stale_episodes = 0
+        self._was_stale = False
+        self.blocked = BlockedMonitor(self.params)
+        self.chatter = ChatterMeter(
+            n, self.params.chatter_speed, self.params.chatter_distance
+        )
+
+    def prepare(self) -> None:
+        """Select the self pairs now (at the model's ``q``), not in a cycle."""
+        if self.safety is not None and self._self is None:
+            model = self.step.model
+            self._self = SelfCollision.for_model(model, q_start=model.q)
+
+    def reset(self, qd_measured: npt.ArrayLike) -> None:
+        """The next command ramps from the arm's measured velocity [rad/s].
+
+        Call at the start and after the robot link came back.
+        """
+        self.guard.reset(qd_measured)
+
+    def _self_rows(self, d_influence: float, dt: float) -> PairRows | None:
+        """The self rows, or None when no self pair can be within ``d_influence``."""
+        model = self.step.model
+        if self._self is None:
+            self._self = SelfCollision.for_model(model, q_start=model.q)
+        if not len(self._self.a):
+            return None
+        # This cycle's command differs from the last by at most qdd_max dt.
+        speed = self.guard.previous
+        reach = self.params.arm_reach_m
+        shrink = 2.0 * reach * float(np.sum(np.abs(speed) + self.guard.dqd_max)) * dt
+        self._self_slack_m -= shrink
+        if self._self_slack_m > 0.0:
+            return None
+        scene = self._self.scene()
+        self._self_slack_m = float(scene.d.min()) - d_influence - shrink
+        return rows_from_self(scene, d_influence)
+
+    def cycle(
+        self,
+        q: npt.ArrayLike,
+        qd_measured: npt.ArrayLike,
+        obstacles: Sequence[Obstacle],
+        *,
+        age_s: float | None,
+        reference: TaskReference,
+        dt: float,
+    ) -> CycleDecision:
+        """Decide one cycle's command.
+
+        Args:
+            q: Measured joint positions [rad], shape (n,).
+            qd_measured: Measured joint velocities [rad/s], shape (n,).
+            obstacles: The latest obstacles (base frame), any arms' capsules
+                included; empty when none were received.
+            age_s: Age of that data [s]; None: nothing received yet.
+            reference: The task reference for this cycle.
+            dt: Control period [s].
+
+        Returns:
+            The decision (command, kind, diagnostics, events to log).
+        """
+        p = self.params
+        events: list[str] = []
+        stale = age_s is None or age_s > p.stale_after_s
+        if stale:
+            self.stale_cycles += 1
+            if not self._was_stale:
+                self.stale_episodes += 1
+                events.append(
+                    "obstacle data stale ("
+                    + (
+                        "none received"
+                        if age_s is None
+                        else f"age {age_s * 1e3:.0f} ms"
+                    )
+                    + "): "
+                    + (
+                        "bringing the arm to rest clear of the obstacles extrapolated"
+                        if self.safety is not None and age_s is not None
+                        else "slowing the arm to rest"
+                    )
+                )
+        elif self._was_stale:
+            events.append("obstacle data fresh again: resuming")
+        self._was_stale = stale
+        layer = self.safety
+        if stale and (layer is None or age_s is None):
+            # The raw methods' stale rule, and the rule with no data at all:
+            # stop where the arm is (the robot decelerates).
+            self.step.model.update(q)
+            self.guard.reset(qd_measured)
+            return CycleDecision(
+                self._zero.copy(), CommandKind.STOP, True, self.blocked.blocked,
+                math.nan, math.nan, None, None, tuple(events),
+            )  # fmt: skip
+        seen = obstacles
+        if stale and age_s is not None:
+            seen = extrapolate(obstacles, age_s, p.stale_speed_bound, p.stale_horizon_s)
+        result = self.step.compute(q, seen, reference, dt)
+        model = self.step.model
+        desired: Vector = result.qd
+        safe: SafetyResult | None = None
+        if layer is not None:
+            scene = self.step.last_scene
+            assert scene is not None  # compute() just set it
+            d_i = layer.d_influence
+            rows = rows_from_scene(scene, d_i)
+            if stale and age_s is not None and age_s < p.stale_horizon_s:
+                # The inflated surfaces approach at the inflation's rate.
+                rows = rows._replace(drift=rows.drift - p.stale_speed_bound)
+            own = self._self_rows(d_i, dt)
+            if own is not None:
+                rows = stack(rows, own)
+            previous = self.guard.previous
+            hold = stale or self.blocked.blocked
+            safe = layer.filter(q, self._zero if hold else desired, previous, rows)
+            command = safe.qd
+            # Blocked: would the strategy's own command make progress now?
+            if self.blocked.blocked and not stale:
+                judged = layer.filter(q, desired, previous, rows).qd
+            else:
+                judged = command
+        else:
+            command = judged = desired
+        if not stale:
+            p_tcp = model.tcp_position()
+            ratio = BlockedMonitor.progress(
+                model.tcp_jacobian(), judged, reference, p_tcp
+            )
+            error = float(np.linalg.norm(reference.p_d - p_tcp))
+            change = self.blocked.update(dt, error, ratio)
+            if change == "blocked":
+                nearest = result.critical_obstacle
+                critical = (
+                    "no obstacle in range"
+                    if nearest is None
+                    else f"obstacle {nearest} at {result.d_min * 1e3:.0f} mm"
+                )
+                then = "holding still" if layer is not None else "the method goes on"
+                events.append(
+                    f"task blocked: no progress for {p.blocked_after_s:g} s, "
+                    f"{error * 1e3:.0f} mm from the reference ({critical}); {then}"
+                )
+            elif change == "released":
+                total = self.blocked.blocked_s
+                events.append(f"task free again after {total:.1f} s blocked in all")
+        sent, verdict = self.guard(command)
+        kind = CommandKind.SPEEDJ
+        if verdict is GuardVerdict.BLOCKED:
+            count = self.guard.blocked
+            events.append(f"non-finite command ({count} so far): sending STOP instead")
+            kind = CommandKind.STOP
+            self.guard.reset(qd_measured)
+        qd_out = sent.copy()
+        self.chatter.update(dt, qd_out, result.d_min)
+        return CycleDecision(
+            qd_out, kind, stale, self.blocked.blocked, result.d_min, result.a_v,
+            result, safe, tuple(events),
+        )  # fmt: skip

@@ -1,0 +1,261 @@
+"""The per-cycle policy (controller.policy): stale, blocked, guard, chatter.
+
+The rules are checked here directly, without processes; the simulations run
+the same policy the networked loop runs and are judged by the emulator's
+ground truth (``ground_truth_clearance``), not by the controller's belief.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+from controller.command_guard import CommandGuard
+from controller.loop import ControlStep
+from controller.model import RobotModel
+from controller.policy import (
+    BlockedMonitor,
+    ChatterMeter,
+    CommandKind,
+    CyclePolicy,
+    PolicyParams,
+    extrapolate,
+)
+from controller.safety import SafetyLayer
+from controller.simulate import simulate
+from controller.strategies import build_strategy
+from controller.strategies.base import KinematicState, StepResult, TaskReference
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import UR5E
+from tests.support.references import task_reference
+from tests.unit.controller.controller_cases import (
+    DT,
+    HOME,
+    ground_truth_clearance,
+    hold,
+    home_pose,
+    sphere,
+    straight_line,
+)
+
+MODEL = RobotModel.from_description(UR5E)
+
+
+def _layer() -> SafetyLayer:
+    return SafetyLayer(UR5E.qd_max, UR5E.qdd_max, UR5E.q_min, UR5E.q_max, DT)
+
+
+def _guard() -> CommandGuard:
+    return CommandGuard(UR5E.qd_max, UR5E.qdd_max, DT)
+
+
+class _Constant:
+    """A stand-in strategy that always asks for the same joint velocity."""
+
+    name: ClassVar[str] = "constant"
+    Params: ClassVar[type[Any]] = object
+
+    def __init__(self, qd: np.ndarray[Any, Any]) -> None:
+        self.qd = qd
+
+    @property
+    def params(self) -> Any:
+        return None
+
+    def step(
+        self, kin: KinematicState, task: TaskReference, scene: Any, dt: float
+    ) -> StepResult:
+        return StepResult(qd=self.qd.copy(), qd_nominal=self.qd.copy())
+
+
+def _policy(qd: np.ndarray[Any, Any], safety: SafetyLayer | None) -> CyclePolicy:
+    model = RobotModel.from_description(UR5E)
+    model.update(HOME)
+    policy = CyclePolicy(ControlStep(model, _Constant(qd)), _guard(), safety)
+    policy.prepare()
+    policy.reset(np.zeros(6))
+    return policy
+
+
+# ------------------------------------------------------------------ extrapolation
+def test_stale_obstacles_move_on_and_grow_up_to_the_horizon() -> None:
+    ball = sphere((0.5, 0.0, 0.3), 0.05, 7, (0.2, 0.0, -0.1))
+    (moved,) = extrapolate([ball], 0.4, 0.5, 1.0)
+    assert moved.id == 7 and moved.velocity == ball.velocity
+    assert moved.position == pytest.approx((0.58, 0.0, 0.26))
+    assert moved.size == pytest.approx((0.05 + 0.5 * 0.4,))
+    (late,) = extrapolate([ball], 3.0, 0.5, 1.0)
+    assert late.size == pytest.approx((0.05 + 0.5,))  # capped at the horizon
+    capsule = Obstacle(2, Shape.CAPSULE, (0, 0, 1), size=(0.04, 0.3))
+    box = Obstacle(3, Shape.BOX, (0, 1, 0), size=(0.1, 0.2, 0.3))
+    c, b = extrapolate([capsule, box], 0.2, 0.5, 1.0)
+    assert c.size == pytest.approx((0.14, 0.3))  # the radius, not the length
+    assert b.size == pytest.approx((0.2, 0.3, 0.4))
+
+
+# ------------------------------------------------------------------ blocked monitor
+def test_blocked_after_the_time_released_with_hysteresis() -> None:
+    monitor = BlockedMonitor(PolicyParams(blocked_after_s=1.0, release_after_s=0.5))
+    changes = [monitor.update(0.1, 0.05, 0.0) for _ in range(10)]
+    assert changes[:9] == [None] * 9 and changes[9] == "blocked"
+    assert monitor.blocked and monitor.episodes == 1
+    # Progress that flickers above the release threshold does not release.
+    for ratio in (0.9, 0.9, 0.0, 0.9, 0.9, 0.0):
+        assert monitor.update(0.1, 0.05, ratio) is None
+    changes = [monitor.update(0.1, 0.05, 0.9) for _ in range(5)]
+    assert changes[-1] == "released" and not monitor.blocked
+    assert monitor.blocked_s == pytest.approx(1.1)
+
+
+def test_a_task_at_its_reference_is_never_blocked() -> None:
+    monitor = BlockedMonitor(PolicyParams())
+    for _ in range(2000):
+        assert monitor.update(DT, 0.001, 0.0) is None
+    assert monitor.episodes == 0
+
+
+def test_progress_is_the_share_of_the_velocity_the_task_asks_for() -> None:
+    jac = np.eye(6)
+    here = np.zeros(3)
+    moving = task_reference(here, np.array([0.1, 0.0, 0.0]), np.eye(3))
+    ahead = np.array([0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    assert BlockedMonitor.progress(jac, ahead, moving, here) == pytest.approx(1.0)
+    assert BlockedMonitor.progress(jac, -0.5 * ahead, moving, here) == pytest.approx(
+        -0.5
+    )
+    # 0.1 m behind a held reference: the task asks for k * 0.1 m/s toward it.
+    behind = task_reference(np.array([0.1, 0, 0]), np.zeros(3), np.eye(3))
+    assert BlockedMonitor.progress(jac, ahead, behind, here) == pytest.approx(0.5)
+    held = task_reference(here, np.zeros(3), np.eye(3))
+    assert BlockedMonitor.progress(jac, np.zeros(6), held, here) == 1.0
+
+
+# ------------------------------------------------------------------ chatter
+def test_chatter_counts_fast_reversals_near_obstacles_only() -> None:
+    meter = ChatterMeter(2, speed=0.05, distance=0.15)
+    for qd in ([0.2, 0.0], [0.01, 0.0], [-0.2, 0.0], [0.2, 0.0]):
+        meter.update(0.5, np.array(qd), 0.1)
+    assert meter.reversals == 2  # the slow command in between does not reset
+    meter.update(0.5, np.array([-0.2, 0.0]), 0.5)  # far: not counted
+    assert meter.reversals == 2
+    assert meter.per_second == pytest.approx(2 / 2.0)
+
+
+# ------------------------------------------------------------------ the cycle
+def test_no_data_yet_stops_the_arm_and_says_so_once() -> None:
+    policy = _policy(np.full(6, 0.3), _layer())
+    ref = hold(*home_pose())(0.0)
+    first = policy.cycle(HOME, np.zeros(6), (), age_s=None, reference=ref, dt=DT)
+    second = policy.cycle(HOME, np.zeros(6), (), age_s=None, reference=ref, dt=DT)
+    assert first.kind is CommandKind.STOP and not np.any(first.qd)
+    assert first.stale and len(first.events) == 1
+    assert "none received" in first.events[0]
+    assert second.events == ()
+    assert policy.stale_episodes == 1 and policy.stale_cycles == 2
+
+
+def test_without_the_layer_stale_data_stops_the_arm_as_the_raw_method_did() -> None:
+    policy = _policy(np.full(6, 0.3), None)
+    ref = hold(*home_pose())(0.0)
+    decision = policy.cycle(HOME, np.zeros(6), (), age_s=0.5, reference=ref, dt=DT)
+    assert decision.kind is CommandKind.STOP and decision.stale
+
+
+def test_a_non_finite_strategy_command_becomes_stop() -> None:
+    policy = _policy(np.array([0.1, math.nan, 0, 0, 0, 0]), None)
+    ref = hold(*home_pose())(0.0)
+    decision = policy.cycle(HOME, np.zeros(6), (), age_s=0.0, reference=ref, dt=DT)
+    assert decision.kind is CommandKind.STOP and not np.any(decision.qd)
+    assert any("non-finite" in e for e in decision.events)
+
+
+def test_a_free_command_passes_the_layer_and_the_guard_unchanged() -> None:
+    qd = np.array([0.01, -0.01, 0.005, 0.0, 0.01, 0.0])
+    policy = _policy(qd, _layer())
+    ref = hold(*home_pose())(0.0)
+    decision = policy.cycle(HOME, np.zeros(6), (), age_s=0.0, reference=ref, dt=DT)
+    assert decision.kind is CommandKind.SPEEDJ
+    np.testing.assert_array_equal(decision.qd, qd)
+    assert decision.safety is not None and not decision.safety.modified
+
+
+# ------------------------------------------------------------------ simulations
+def _frozen_feed(
+    freeze_at: float, truth: Callable[[float], tuple[Obstacle, ...]]
+) -> tuple[Callable[[float], tuple[Obstacle, ...]], Callable[[float], float]]:
+    """The feed's view when it freezes at ``freeze_at``: (obstacles_fn, age_fn)."""
+
+    def obstacles(t: float) -> tuple[Obstacle, ...]:
+        return truth(min(t, freeze_at))
+
+    def age(t: float) -> float:
+        return max(0.0, t - freeze_at)
+
+    return obstacles, age
+
+
+def _crossing(t: float) -> tuple[Obstacle, ...]:
+    """A sphere (r 0.06 m) crossing the home pose's forearm along -y at 0.15 m/s.
+
+    At rest the forearm is touched at 2.35 s; the sphere goes on to y = -0.3 m.
+    """
+    start = np.array([-0.2, 0.45, 0.588])
+    velocity = np.array([0.0, -0.15, 0.0])
+    moving = t < 5.0
+    return (sphere(start + velocity * min(t, 5.0), 0.06, 1, velocity * moving),)
+
+
+def _frozen_run(safety: SafetyLayer | None) -> tuple[Any, list[float]]:
+    # The feed freezes at 1.0 s and comes back at 2.5 s; the truth moves on.
+    feed, age = _frozen_feed(1.0, _crossing)
+    thawed = lambda t: _crossing(t) if t >= 2.5 else feed(t)  # noqa: E731
+    age_fn = lambda t: 0.0 if t >= 2.5 else age(t)  # noqa: E731
+    p0, r0 = home_pose()
+    result = simulate(
+        build_strategy("clik_repulsive"), RobotModel.from_description(UR5E), HOME,
+        hold(p0, r0), thawed, duration_s=4.0, guard=_guard(), safety=safety,
+        age_fn=age_fn,
+    )  # fmt: skip
+    truth = [
+        ground_truth_clearance(q, _crossing(t))
+        for t, q in zip(result.t[::5], result.q[::5], strict=True)
+    ]
+    return result, truth
+
+
+def test_a_frozen_feed_does_not_park_the_arm_in_a_crossing_spheres_path() -> None:
+    assert ground_truth_clearance(HOME, _crossing(2.4)) < 0.0, "at rest it is hit"
+    _, raw_truth = _frozen_run(None)
+    assert min(raw_truth) < 0.0, "the raw stale rule (stop where it is) is hit"
+    result, truth = _frozen_run(_layer())
+    assert min(truth) > 0.0
+    stale = result.stale == 1.0
+    assert stale.any() and not stale[-1]
+    assert result.policy.stale_episodes == 1
+
+
+def test_a_goal_inside_a_sphere_is_reported_blocked_and_the_arm_holds_still() -> None:
+    # The goal itself lies inside a static sphere: no strategy can reach it.
+    # The layer keeps the standoff; the task stops progressing; the policy
+    # says so in words, counts it and holds the arm still.
+    p0, r0 = home_pose()
+    goal = p0 + np.array([0.0, -0.3, 0.0])
+    ball = (sphere(goal, 0.06, 4),)
+    strategy = build_strategy("clik_repulsive")
+    model = RobotModel.from_description(UR5E)
+    result = simulate(
+        strategy, model, HOME, straight_line(p0, goal, r0, 2.0), lambda t: ball,
+        duration_s=5.0, guard=_guard(), safety=_layer(),
+    )  # fmt: skip
+    clearance = [ground_truth_clearance(q, ball) for q in result.q[::5]]
+    assert min(clearance) > 0.0
+    policy = result.policy
+    assert policy.blocked.episodes >= 1
+    assert policy.blocked.blocked_s > 1.0
+    held = np.flatnonzero(result.blocked == 1.0)
+    # Within a quarter second of being held the arm is (nearly) at rest.
+    assert np.abs(result.qd[held[0] + 125 :]).max() < 0.02
