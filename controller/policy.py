@@ -27,7 +27,8 @@ the same way in each, and they are unit-tested without processes:
    speed cap and the acceleration bound.
 4. **Blocked** (:class:`BlockedMonitor`): when the command's progress along
    the task stays near zero for ``blocked_after_s`` while the task is not done,
-   the task is *blocked*: said once in words (an event), counted, timed. With
+   against an obstacle standing in the way or held back by the layer, the
+   task is *blocked*: said once in words (an event), counted, timed. With
    the layer the arm then holds still (the desired command is rest) until the
    strategy's command, filtered, makes progress again for ``release_after_s``
    (hysteresis: no oscillation between pushing and giving way).
@@ -81,6 +82,8 @@ PROGRESS_GAIN: Final = 2.0
 [1/s]: 10 mm behind asks for 20 mm/s."""
 NO_TASK_SPEED: Final = 0.005
 """A task asking for less TCP speed than this asks for nothing [m/s]."""
+SLOW_OBSTACLE: Final = 0.05
+"""An obstacle slower than this stands in the way rather than passes [m/s]."""
 
 
 _TIME_EPS_S: Final = 1e-9
@@ -206,13 +209,16 @@ class BlockedMonitor:
     ``v_task = v_d + k (p_d - p)`` (``k`` = :data:`PROGRESS_GAIN`):
     ``rho = (v . v_task) / |v_task|^2`` (1: full progress, 0: none, negative:
     pushed back; 1 when the task asks for less than :data:`NO_TASK_SPEED`).
-    It is measured the same way for every strategy, from the task alone, so a
-    strategy's own idea of its nominal command cannot hide a stall. A ratio
-    below ``progress_threshold`` for
+    It is measured the same way for every strategy, from the task alone.
+
+    A cycle is *stuck* (:meth:`CyclePolicy.cycle` decides) when the command's
+    ratio is below ``progress_threshold`` and either the nearest obstacle
+    stands (nearly) still or the layer takes away the progress the strategy
+    asks for; a strategy dodging a moving obstacle is not stuck. Stuck for
     ``blocked_after_s`` while the TCP is farther than ``task_tolerance_m``
-    from its reference makes the task *blocked*; a ratio of the strategy's
-    own (filtered) command above ``release_threshold`` for
-    ``release_after_s`` releases it.
+    from its reference makes the task *blocked*; the strategy's own command
+    (filtered) above ``release_threshold`` for ``release_after_s`` releases
+    it.
 
     Attributes:
         blocked: Whether the task is held now.
@@ -249,14 +255,20 @@ class BlockedMonitor:
             return 1.0
         return float((tcp_jacobian[:3] @ qd) @ v_task) / norm2
 
-    def update(self, dt: float, error_m: float, ratio: float) -> str | None:
+    def update(
+        self, dt: float, error_m: float, stuck: bool, ratio: float
+    ) -> str | None:
         """Account one cycle; returns ``"blocked"`` or ``"released"`` on a change.
 
         Args:
             dt: The cycle's length [s].
             error_m: TCP distance to its reference [m].
-            ratio: The progress ratio: of the command sent while free, of the
-                strategy's filtered command while blocked.
+            stuck: This cycle makes no progress for a reason that may last
+                (:meth:`CyclePolicy.cycle`: the layer holds back what the
+                strategy wants, or the arm has settled off its reference).
+            ratio: While blocked, the progress ratio of the strategy's own
+                command (filtered by the layer when there is one): above
+                ``release_threshold`` for ``release_after_s`` it resumes.
         """
         p = self.params
         if self.blocked:
@@ -268,7 +280,7 @@ class BlockedMonitor:
                 self._below_s = 0.0
                 return "released"
             return None
-        stuck = error_m > p.task_tolerance_m and ratio < p.progress_threshold
+        stuck = stuck and error_m > p.task_tolerance_m
         self._below_s = self._below_s + dt if stuck else 0.0
         if self._below_s >= p.blocked_after_s - _TIME_EPS_S:
             self.blocked = True
@@ -385,6 +397,14 @@ class CyclePolicy:
         self.chatter = ChatterMeter(
             n, self.params.chatter_speed, self.params.chatter_distance
         )
+
+    def _nearest_obstacle_speed(self) -> float:
+        """Speed of the obstacle nearest the arm in the last scene [m/s] (0: none)."""
+        scene = self.step.last_scene
+        if scene is None or not len(scene):
+            return 0.0
+        j = int(scene.obstacle_index[scene.argmin()])
+        return float(scene.obstacle_speed[j])
 
     def prepare(self) -> None:
         """Select the self pairs now (at the model's ``q``), not in a cycle."""
@@ -506,11 +526,29 @@ class CyclePolicy:
             command = judged = desired
         if not stale:
             p_tcp = model.tcp_position()
-            ratio = BlockedMonitor.progress(
-                model.tcp_jacobian(), judged, reference, p_tcp
+            jac = model.tcp_jacobian()
+            r_command = BlockedMonitor.progress(jac, command, reference, p_tcp)
+            # Stuck, for a reason that may last: no progress while the
+            # nearest obstacle stands (nearly) still, or while the layer takes
+            # away the progress the strategy asks for. A strategy dodging a
+            # moving obstacle moves away from its reference on purpose: that
+            # passes with the obstacle and is not a blocked task.
+            held = (
+                safe is not None
+                and safe.modified
+                and BlockedMonitor.progress(jac, desired, reference, p_tcp)
+                >= p.release_threshold
+            )
+            stuck = r_command < p.progress_threshold and (
+                held or self._nearest_obstacle_speed() < SLOW_OBSTACLE
+            )
+            ratio = (
+                r_command
+                if judged is command
+                else BlockedMonitor.progress(jac, judged, reference, p_tcp)
             )
             error = float(np.linalg.norm(reference.p_d - p_tcp))
-            change = self.blocked.update(dt, error, ratio)
+            change = self.blocked.update(dt, error, stuck, ratio)
             if change == "blocked":
                 nearest = result.critical_obstacle
                 critical = (

@@ -31,6 +31,7 @@ from controller.strategies import build_strategy
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import UR5E
+from protocol.world.scenario_file import load_scenario
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
@@ -43,6 +44,13 @@ from tests.unit.controller.controller_cases import (
 )
 
 MODEL = RobotModel.from_description(UR5E)
+
+
+def home_pose_of_q(q: Any) -> tuple[np.ndarray[Any, Any], np.ndarray[Any, Any]]:
+    """TCP position and rotation at ``q`` (UR5e)."""
+    model = RobotModel.from_description(UR5E)
+    model.update(np.array(q))
+    return model.tcp_position(), model.tcp_rotation()
 
 
 def _layer() -> SafetyLayer:
@@ -100,13 +108,17 @@ def test_stale_obstacles_move_on_and_grow_up_to_the_horizon() -> None:
 # ------------------------------------------------------------------ blocked monitor
 def test_blocked_after_the_time_released_with_hysteresis() -> None:
     monitor = BlockedMonitor(PolicyParams(blocked_after_s=1.0, release_after_s=0.5))
-    changes = [monitor.update(0.1, 0.05, 0.0) for _ in range(10)]
+    # Stuck, but not for long enough: the count starts again.
+    for _ in range(5):
+        monitor.update(0.1, 0.05, True, 0.0)
+    assert monitor.update(0.1, 0.05, False, 0.0) is None
+    changes = [monitor.update(0.1, 0.05, True, 0.0) for _ in range(10)]
     assert changes[:9] == [None] * 9 and changes[9] == "blocked"
     assert monitor.blocked and monitor.episodes == 1
     # Progress that flickers above the release threshold does not release.
     for ratio in (0.9, 0.9, 0.0, 0.9, 0.9, 0.0):
-        assert monitor.update(0.1, 0.05, ratio) is None
-    changes = [monitor.update(0.1, 0.05, 0.9) for _ in range(5)]
+        assert monitor.update(0.1, 0.05, True, ratio) is None
+    changes = [monitor.update(0.1, 0.05, True, 0.9) for _ in range(5)]
     assert changes[-1] == "released" and not monitor.blocked
     assert monitor.blocked_s == pytest.approx(1.1)
 
@@ -114,7 +126,7 @@ def test_blocked_after_the_time_released_with_hysteresis() -> None:
 def test_a_task_at_its_reference_is_never_blocked() -> None:
     monitor = BlockedMonitor(PolicyParams())
     for _ in range(2000):
-        assert monitor.update(DT, 0.001, 0.0) is None
+        assert monitor.update(DT, 0.001, True, 0.0) is None
     assert monitor.episodes == 0
 
 
@@ -259,3 +271,21 @@ def test_a_goal_inside_a_sphere_is_reported_blocked_and_the_arm_holds_still() ->
     held = np.flatnonzero(result.blocked == 1.0)
     # Within a quarter second of being held the arm is (nearly) at rest.
     assert np.abs(result.qd[held[0] + 125 :]).max() < 0.02
+
+
+def test_dodging_a_passing_sphere_is_not_blocked() -> None:
+    # Case 3's sphere crosses 45 mm from the held TCP: the strategy moves the
+    # TCP away from its reference on purpose and comes back. That is not a
+    # blocked task: the layer must not make it hold still (it would be
+    # carried along by the sphere), and the goal is reached.
+    scenario = load_scenario("case3")
+    p0, r0 = home_pose_of_q(scenario.q0)
+    result = simulate(
+        build_strategy("clik_repulsive"), RobotModel.from_description(UR5E),
+        np.array(scenario.q0), hold(p0, r0), scenario.obstacles_at,
+        duration_s=scenario.duration_s + 1.0, guard=_guard(), safety=_layer(),
+    )  # fmt: skip
+    assert result.policy.blocked.episodes == 0
+    model = RobotModel.from_description(UR5E)
+    model.update(result.q_end)
+    assert np.linalg.norm(model.tcp_position() - p0) < 0.005
