@@ -88,7 +88,7 @@ prediction by second-order terms (the point's path curves, the closest point
 slides; the obstacle moves as predicted): at most ``(sum_j |qd_j| dt)^2 / 2``
 times the arm's reach, 1 m for both robots (the unit tests check it with the
 scene builder at ``q + qd dt``). At ``d_s`` the cap holds every joint to
-``cap_min``, which makes it 18 um on the UR5e.
+``cap_min``, which makes it 58 um on the UR5e.
 
 The speed cap near obstacles (ISO/TS 15066 in spirit)
 -----------------------------------------------------
@@ -102,10 +102,14 @@ min(qd_max_j, cap(d))``::
     ramp = (d - d_s) / (cap_distance - d_s)
 
 ``C = d_s``, and the floor ``cap_min`` keeps a retreat possible at contact
-distance. The default floor, 0.5 rad/s, moves a point 0.5 m from an axis at
-ISO 10218-1's reduced speed of 250 mm/s; with ``cap_distance = 0.30`` m the
-UR5e's joints are held to 1.6 rad/s at the 0.137 m where the issue's
-``clik_repulsive`` whirl began (base at pi rad/s) and to 0.9 rad/s at 0.06 m.
+distance. The default floor, 0.9 rad/s, lets a point 0.2 m from an axis
+retreat at 0.18 m/s, faster than a 0.15 m/s obstacle: with 0.5 rad/s a
+sphere crossing the UR5e's forearm at 0.15 m/s touched it (-46 mm) in a run
+beside a CPU hog (``frozen_crossing``); with 0.9 it did not in two
+such runs (nor with 1.0 in five). With
+``cap_distance = 0.30`` m the UR5e's joints are held to 1.84 rad/s at the
+0.137 m where the issue's ``clik_repulsive`` whirl began (base at pi rad/s)
+and to 1.22 rad/s at 0.06 m.
 A joint cap bounds a point's speed by the cap times the sum of its lever
 arms. The cap needs only the closest obstacle pair: :func:`rows_from_scene`
 adds it when no pair is within ``d_i`` (a row beyond ``d_i`` carries no
@@ -225,7 +229,7 @@ class SafetyParams:
     joint_margin: float = 0.05
     joint_influence: float = 0.3
     cap_distance: float = 0.30
-    cap_min: float = 0.5
+    cap_min: float = 0.9
     slack_weight: float = 1e6
     joint_weights: tuple[float, ...] | None = None
 

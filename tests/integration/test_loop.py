@@ -87,28 +87,19 @@ def test_controller_killed_arm_stops_through_the_watchdog(tmp_path: Path) -> Non
     assert s["contacts"] == 0
 
 
-@pytest.mark.parametrize("safety", ["on", "off"])
-def test_a_frozen_feed_with_a_crossing_sphere(tmp_path: Path, safety: str) -> None:
+def test_a_frozen_feed_with_a_crossing_sphere(tmp_path: Path) -> None:
     # frozen_crossing: the launcher freezes the feed (SIGSTOP) from 1.0 s to
     # 2.5 s while the sphere, in the emulator's ground truth, crosses the
-    # forearm. The raw stale rule stops the arm in its path (the control run,
-    # so this test can fail); the safety layer keeps it clear.
-    options = RunOptions(
-        scenario="frozen_crossing",
-        out=str(tmp_path),
-        plots=False,
-        controller_args=("--safety", safety),
-    )
-    s = launch(options)
+    # forearm; stopped where it is, the arm is hit (the raw stale rule, shown
+    # deterministically in tests/unit/controller/test_policy.py). The safety
+    # layer keeps it clear.
+    s = _run(tmp_path, "frozen_crossing")
     assert s["controller_exit_code"] == 0
     assert s["feed_exit_code"] == 0
     assert s["feed_frozen_s"] == pytest.approx(1.5, abs=0.2)
     assert s["stale_episodes"] >= 1
     assert s["clearance_source"] == "scenario"
-    if safety == "on":
-        assert s["contacts"] == 0, s["min_clearance_m"]
-        assert s["min_clearance_m"] > 0.0
-        log = (tmp_path / "controller.log").read_text()
-        assert "clear of the obstacles extrapolated" in log
-    else:
-        assert s["contacts"] >= 1
+    assert s["contacts"] == 0, s["min_clearance_m"]
+    assert s["min_clearance_m"] > 0.0
+    log = (tmp_path / "controller.log").read_text()
+    assert "clear of the obstacles extrapolated" in log

@@ -435,8 +435,8 @@ def test_the_cap_holds_near_an_obstacle_and_is_reached_at_the_deceleration_bound
 def test_the_cap_forbids_the_whirl_of_the_issue() -> None:
     """clik_repulsive's base went to pi rad/s from 0.137 m (activation 0.08)."""
     layer = _layer(UR5E)
-    assert layer.speed_cap(0.137) == pytest.approx(1.60, abs=0.01)
-    assert layer.speed_cap(0.06) == pytest.approx(0.88, abs=0.01)
+    assert layer.speed_cap(0.137) == pytest.approx(1.84, abs=0.01)
+    assert layer.speed_cap(0.06) == pytest.approx(1.22, abs=0.01)
     assert layer.speed_cap(layer.d_safe) == layer.params.cap_min
     assert layer.speed_cap(layer.params.cap_distance) == math.pi
     assert layer.speed_cap(0.137) < 0.6 * math.pi
