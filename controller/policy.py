@@ -502,7 +502,9 @@ class CyclePolicy:
         model = self.step.model
         desired: Vector = result.qd
         safe: SafetyResult | None = None
-        if layer is not None:
+        # A non-finite command goes straight to the guard, which refuses it
+        # (STOP): the layer has nothing to filter.
+        if layer is not None and np.all(np.isfinite(desired)):
             scene = self.step.last_scene
             assert scene is not None  # compute() just set it
             d_i = layer.d_influence

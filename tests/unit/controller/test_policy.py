@@ -177,8 +177,10 @@ def test_without_the_layer_stale_data_stops_the_arm_as_the_raw_method_did() -> N
     assert decision.kind is CommandKind.STOP and decision.stale
 
 
-def test_a_non_finite_strategy_command_becomes_stop() -> None:
-    policy = _policy(np.array([0.1, math.nan, 0, 0, 0, 0]), None)
+@pytest.mark.parametrize("with_layer", [False, True])
+def test_a_non_finite_strategy_command_becomes_stop(with_layer: bool) -> None:
+    qd = np.array([0.1, math.nan, 0, 0, 0, 0])
+    policy = _policy(qd, _layer() if with_layer else None)
     ref = hold(*home_pose())(0.0)
     decision = policy.cycle(HOME, np.zeros(6), (), age_s=0.0, reference=ref, dt=DT)
     assert decision.kind is CommandKind.STOP and not np.any(decision.qd)
