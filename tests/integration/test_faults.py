@@ -109,12 +109,17 @@ def test_feed_killed_and_restarted_avoidance_resumes(tmp_path: Path) -> None:
     assert s["controller_exit_code"] == 0, s["stopped_by"]
     c = _cycles(tmp_path)
     stale = c["stale"] > 0
-    first_stale = int(np.argmax(stale))
+    # From the kill on (a loaded machine may delay a scene past stale_after_s
+    # before it: the product counts that episode too, this test does not).
+    after = c["wall_s"] >= marks["killed"]
+    first_stale = int(np.argmax(stale & after))
     engaged_s = c["wall_s"][first_stale] - marks["killed"]
-    assert stale.any()
+    assert (stale & after).any()
     log.info(f"stale policy engaged {engaged_s * 1e3:.0f} ms after SIGKILL")
     assert engaged_s < STALE_AFTER_S + 0.05
-    assert s["stale_episodes"] == 1
+    rising = np.flatnonzero(np.diff(stale.astype(int)) == 1) + 1
+    assert sum(after[i] for i in rising) == 1, "one stale episode for the kill"
+    assert s["stale_episodes"] >= 1
     assert not stale[-1], "avoidance resumed once the feed was back"
     resumed = first_stale + int(np.argmin(stale[first_stale:]))
     log.info(
