@@ -67,8 +67,9 @@ def segment_segment_reference(
     p0: Array, p1: Array, q0: Array, q1: Array
 ) -> tuple[float, float, float]:
     """Closest distance of two segments by exhaustion: interior critical point
-    of the 2x2 normal equations if inside the unit square, else the best of
-    the four edge cases (each an endpoint projected on the other segment).
+    of the 2x2 normal equations if inside the unit square, the four edge cases
+    (each an endpoint projected on the other segment) and a ternary search
+    along the first segment; the best of them.
 
     Returns:
         (s, t, distance).
@@ -88,6 +89,21 @@ def segment_segment_reference(
     for t_fixed in (0.0, 1.0):
         s, _ = closest_on_segment(p0, p1, q0 + t_fixed * d2)
         candidates.append((s, t_fixed))
+
+    # Near-parallel segments that cross leave the 2x2 solve too ill-conditioned
+    # (or skipped) and the edge cases off by angle x offset (hypothesis found
+    # 1.3e-8 at 2e-7 rad): a ternary search of the convex distance from the
+    # point at s on the first segment to the second finds the minimum anyway.
+    def gap(s: float) -> float:
+        point = p0 + s * d1
+        return float(np.linalg.norm(point - closest_on_segment(q0, q1, point)[1]))
+
+    lo, hi = 0.0, 1.0
+    for _ in range(100):
+        m1, m2 = lo + (hi - lo) / 3.0, hi - (hi - lo) / 3.0
+        lo, hi = (lo, m2) if gap(m1) <= gap(m2) else (m1, hi)
+    s_min = 0.5 * (lo + hi)
+    candidates.append((s_min, closest_on_segment(q0, q1, p0 + s_min * d1)[0]))
     best = min(
         candidates,
         key=lambda st: float(np.linalg.norm(p0 + st[0] * d1 - q0 - st[1] * d2)),

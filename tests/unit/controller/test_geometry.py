@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -206,6 +206,13 @@ def test_sphere_pairs_against_the_emulator_geometry(
 @settings(max_examples=100, deadline=None)
 @given(
     joint_angles, points, unit_quaternions, st.floats(0.01, 0.1), st.floats(0.01, 0.3)
+)
+@example(  # near parallel to the base capsule: the reference's solve was off
+    q=np.zeros(6),
+    centre=np.array([0.0, 0.0, 0.125]),
+    quaternion=np.array([1.0, 1.1920929e-07, 1.1920929e-07, 1.1920929e-07]),
+    radius=0.0625,
+    half_length=0.25,
 )
 def test_capsule_obstacles_against_the_reference(
     q: Array, centre: Array, quaternion: Array, radius: float, half_length: float
