@@ -63,6 +63,7 @@ from robot_emulator.self_clearance import SelfClearanceMonitor
 
 __all__ = [
     "CONTROL_PERIOD_S",
+    "MAX_CATCH_UP_CYCLES",
     "Program",
     "Robot",
     "RobotIdentity",
@@ -77,6 +78,8 @@ CONTROL_PERIOD_S: Final = {True: 0.002, False: 0.008}
 """Control period by series: e-Series 500 Hz, CB3 125 Hz [s]."""
 TIMESTAMP_AT_START_S: Final = 42.0
 """``timestamp`` at the first tick [s]; URCL waits until it passes 40 s."""
+MAX_CATCH_UP_CYCLES: Final = 500
+"""Most physics steps :meth:`Robot.catch_up` runs for one overrun (1 s at 500 Hz)."""
 SEND_TIME_HISTORY: Final = 4096
 """Ticks of output send times kept for latency measurement (8 s at 500 Hz)."""
 JOINT_MODE_RUNNING: Final = 253
@@ -415,12 +418,32 @@ class Robot:
         self.tick_count += 1
         if self.program is not None and not self.program_paused:
             self.program.tick(self, now_ns)
+        self._step_arm()
+        self._update_outputs()
+        self._update_clearance()
+
+    def catch_up(self, cycles: int) -> None:
+        """The ``cycles`` control cycles the host could not run on time.
+
+        A real controller's cycle never stops; an emulator on a loaded or
+        stolen-from VM can miss some (the server counts them as overruns).
+        Robot time keeps pace with the wall clock as a real one would:
+        ``timestamp``, the scenario's ground-truth time and the output
+        decimation grid advance by ``cycles``, and the arm moves on under the
+        command it holds (at most :data:`MAX_CATCH_UP_CYCLES` physics steps;
+        past that it holds still). The program does not run in them (its
+        watchdog counts only the cycles it ran), no package is sent and the
+        clearance is measured again at the next :meth:`tick`.
+        """
+        for _ in range(min(cycles, MAX_CATCH_UP_CYCLES)):
+            self._step_arm()
+        self.tick_count += cycles
+
+    def _step_arm(self) -> None:
         was_stopped = self.arm.protective_stop
         self.arm.step()
         if self.arm.protective_stop and not was_stopped:
             self._enter_protective_stop()
-        self._update_outputs()
-        self._update_clearance()
 
     def set_obstacles(self, obstacles: Sequence[Obstacle], t_s: float) -> None:
         """The obstacles true during the next :meth:`tick`, base frame.

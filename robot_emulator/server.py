@@ -21,9 +21,11 @@ one consistent state:
    polled once without blocking for the obstacles of that tick, so the robot
    measures the ground-truth clearance on the same snapshot as ``actual_q``.
 3. Deadlines are absolute (``t0 + k * period``). A tick that starts more than
-   one period late is an *overrun*: it is counted, and the schedule is
-   re-anchored instead of bursting to catch up, so ``timestamp`` remains the
-   controller's cycle clock and clients never see a burst.
+   one period late is an *overrun*: it is counted, the schedule is
+   re-anchored instead of bursting to catch up (clients never see a burst),
+   and the robot catches up on the cycles it missed without sending
+   (:meth:`Robot.catch_up`): robot time, ``timestamp`` and the scenario's
+   ground truth keep pace with the wall clock, as the obstacle feed's does.
 
 Each port has its handler in :mod:`robot_emulator.ports` (RTDE on TCP and
 UDP, dashboard, script); the server binds the ports, accepts connections and
@@ -204,6 +206,7 @@ class EmulatorServer:
                         stats.overruns,
                     )
                 deadline += missed * period
+                self.robot.catch_up(missed)
             stats.tick_lateness_max_ns = max(stats.tick_lateness_max_ns, lateness)
             if last_tick and len(stats.tick_periods_ns) < _MAX_PERIOD_SAMPLES:
                 stats.tick_periods_ns.append(now - last_tick)

@@ -52,7 +52,8 @@ def test_sigterm_exits_zero_with_a_summary_that_counts_the_ticks_served(
     assert emulator.stop() == 0
     summary = emulator.summary()
     assert ticks_by_then >= 1
-    assert summary["ticks"] >= ticks_by_then
+    # Robot time counts the cycles an overrun skipped too (Robot.catch_up).
+    assert summary["ticks"] + summary["missed_ticks"] >= ticks_by_then
     assert summary["packages_sent"] >= 1
     assert summary["tick_period_us"]["count"] == summary["ticks"] - 1
 

@@ -163,10 +163,15 @@ def test_garbage_over_tcp_and_udp_while_a_client_streams(
         "udp_sessions": summary["udp_sessions"],
         "rtde_connections": summary["rtde_connections"],
         "tick_overruns": summary["tick_overruns"],
+        "missed_ticks": summary["missed_ticks"],
     }
     _report(record_property, figures)
     assert all(b > a for a, b in itertools.pairwise(ticks)), "no repeats"
-    assert missed <= 2, f"the good client missed {missed} packages"
+    # Ticks the robot itself skipped (a stolen vCPU: docs/testing.md) show as
+    # timestamp gaps too since robot time keeps pace with the clock; the
+    # attacks must not cost the good client a package from a tick that ran.
+    lost = missed - summary["missed_ticks"]
+    assert lost <= 2, f"the good client missed {missed} packages, {lost} of ticks run"
     assert summary["rtde_connections"] == len(attacks) + 2
     # every attack connection produced at least one counted error, and so did
     # the datagrams (each broken one ends its UDP session)

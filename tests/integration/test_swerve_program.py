@@ -148,10 +148,12 @@ def test_watchdog_decelerates_to_rest_within_limits(driver: Driver) -> None:
     state = driver.run(300, [0.5, 0, 0, 0, 0, 0], accel=4.0)
     assert state["actual_qd"][0] == pytest.approx(0.5)
     speeds = []
+    stamps = []
     t0 = None
     while True:  # stop commanding
         state = driver.state()
         speeds.append(state["actual_qd"][0])
+        stamps.append(state["timestamp"])
         if t0 is None and state[cc.PROGRAM_STATUS_REGISTER] == 3:
             t0 = state["timestamp"]
         if state["actual_qd"][0] == 0.0:
@@ -159,7 +161,13 @@ def test_watchdog_decelerates_to_rest_within_limits(driver: Driver) -> None:
     assert t0 is not None
     assert state[cc.WATCHDOG_TRIPS_REGISTER] == 1
     # deceleration of the leading axis within the stop deceleration (10 rad/s^2)
-    steps = [a - b for a, b in itertools.pairwise(speeds)]
+    # per control cycle: a cycle the emulator's host skipped (Robot.catch_up)
+    # puts two or more physics steps between two packages
+    cycles = [max(1, round((b - a) / 0.002)) for a, b in itertools.pairwise(stamps)]
+    steps = [
+        (a - b) / n
+        for (a, b), n in zip(itertools.pairwise(speeds), cycles, strict=True)
+    ]
     assert max(steps) <= cc.DEFAULT_STOP_DECELERATION * 0.002 + 1e-12
     assert state["timestamp"] - t0 == pytest.approx(0.5 / 10.0, abs=0.01)
     # fresh commands resume motion
