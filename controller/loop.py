@@ -45,11 +45,17 @@ class ControlStep:
         self.strategy = strategy
         self._builder = SceneBuilder(model)
         self._scene: DistanceScene | None = None
+        self._kin: KinematicState | None = None
 
     @property
     def last_scene(self) -> DistanceScene | None:
         """The distance pairs of the last :meth:`compute` (valid until the next)."""
         return self._scene
+
+    @property
+    def last_kinematics(self) -> KinematicState | None:
+        """TCP pose and Jacobian of the last :meth:`compute` (valid until the next)."""
+        return self._kin
 
     def compute(
         self,
@@ -72,6 +78,7 @@ class ControlStep:
         model = self.model
         model.update(q)
         kin = KinematicState.from_model(model)
+        self._kin = kin
         scene = self._builder(obstacles)
         self._scene = scene
         return self.strategy.step(kin, reference, scene, dt)

@@ -499,7 +499,6 @@ class CyclePolicy:
         if stale and age_s is not None:
             seen = extrapolate(obstacles, age_s, p.stale_speed_bound, p.stale_horizon_s)
         result = self.step.compute(q, seen, reference, dt)
-        model = self.step.model
         desired: Vector = result.qd
         safe: SafetyResult | None = None
         # A non-finite command goes straight to the guard, which refuses it
@@ -527,8 +526,9 @@ class CyclePolicy:
         else:
             command = judged = desired
         if not stale:
-            p_tcp = model.tcp_position()
-            jac = model.tcp_jacobian()
+            kin = self.step.last_kinematics
+            assert kin is not None  # compute() just set it
+            p_tcp, jac = kin.p, kin.J
             r_command = BlockedMonitor.progress(jac, command, reference, p_tcp)
             # Stuck, for a reason that may last: no progress while the
             # nearest obstacle stands (nearly) still, or while the layer takes

@@ -250,10 +250,22 @@ def _streamer(emu: EmulatorProcess) -> RtdeTestClient:
     return c
 
 
-def _assert_no_gap(c: RtdeTestClient) -> None:
-    samples = c.receive_for(0.3)
-    steps = _steps(samples)
-    assert steps and set(steps) == {DT}, f"gap in the stream: {sorted(set(steps))}"
+def _cycles_missed(c: RtdeTestClient) -> int:
+    """Cycles without a package in 0.3 s of a 500 Hz stream (on its grid)."""
+    steps = _steps(c.receive_for(0.3))
+    assert steps and all(s > 0 and math.isclose(s / DT, round(s / DT)) for s in steps)
+    return sum(round(s / DT) - 1 for s in steps)
+
+
+def _assert_only_the_robots_own_gaps(emu: EmulatorProcess, missed: int) -> None:
+    """Every cycle the stream missed is one the emulator's host skipped.
+
+    Robot time counts the cycles an overrun skipped (a stolen vCPU beside a
+    CPU hog), so those show as gaps; a misbehaving client must cause none.
+    """
+    assert emu.stop() == 0, emu.log_text()
+    skipped = emu.summary()["missed_ticks"]
+    assert missed <= skipped, f"{missed} cycles missing, {skipped} skipped by the host"
 
 
 def test_unknown_package_type_gets_text_and_connection_goes_on(
@@ -267,7 +279,8 @@ def test_unknown_package_type_gets_text_and_connection_goes_on(
         assert "unknown package type" in event.message  # type: ignore[union-attr]
         # the same connection still works
         assert bad.handshake() == (5, 11, 1, 108318)
-        _assert_no_gap(other)
+        missed = _cycles_missed(other)
+    _assert_only_the_robots_own_gaps(emulator, missed)
 
 
 def test_malformed_payload_rejected_and_nothing_applied(
@@ -305,8 +318,8 @@ def test_oversized_package_closes_only_that_connection(
         assert event.level == MessageLevel.EXCEPTION  # type: ignore[union-attr]
         assert "exceeds the limit" in event.message  # type: ignore[union-attr]
         assert isinstance(bad.next_event(), type(bad.next_event())) and bad.closed
-        _assert_no_gap(other)
-    emulator.stop()
+        missed = _cycles_missed(other)
+    _assert_only_the_robots_own_gaps(emulator, missed)
     assert emulator.summary()["closed_for_errors"] == 1
 
 
@@ -333,7 +346,7 @@ def test_stalled_client_is_closed_and_others_unaffected() -> None:
         stalled = _client(emu)
         stalled.handshake()
         stalled.send_raw(b"\x00\x20")  # a header promising 32 bytes, never sent
-        _assert_no_gap(other)
+        missed = _cycles_missed(other)
         stalled.sock.settimeout(2.0)
         events = []
         while not stalled.closed:
@@ -343,7 +356,7 @@ def test_stalled_client_is_closed_and_others_unaffected() -> None:
         )
         other.close()
         stalled.close()
-        assert emu.stop() == 0
+        _assert_only_the_robots_own_gaps(emu, missed)
         assert emu.summary()["closed_for_stall"] == 1
 
 
@@ -358,10 +371,10 @@ def test_client_that_stops_reading_is_closed() -> None:
         lazy.start()
         other = _streamer(emu)
         emu.wait_for_log(r"closed: not reading", timeout_s=20)
-        _assert_no_gap(other)
+        missed = _cycles_missed(other)
         other.close()
         lazy.close()
-        assert emu.stop() == 0
+        _assert_only_the_robots_own_gaps(emu, missed)
         assert emu.summary()["closed_for_backlog"] == 1
 
 
