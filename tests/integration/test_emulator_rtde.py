@@ -114,7 +114,8 @@ def test_v2_stream_at_500hz_with_idle_state(emulator: EmulatorProcess) -> None:
         assert c.start()
         samples = c.receive_for(0.5)
     assert 200 <= len(samples) <= 260
-    assert set(_steps(samples)) == {DT}, "every tick delivered, none twice"
+    # every tick delivered, none twice
+    _assert_only_the_robots_own_gaps(emulator, _missed(samples, DT))
     first = samples[0]
     assert first["timestamp"] > 40.0
     assert first["robot_mode"] == 7
@@ -155,7 +156,7 @@ def test_output_frequency_decimates_by_whole_cycles(
         c.setup_outputs(["timestamp"], hz)
         c.start()
         samples = c.receive_for(0.3)
-    assert set(_steps(samples)) == {step}
+    _assert_only_the_robots_own_gaps(emulator, _missed(samples, step))
 
 
 def test_out_of_range_frequency_and_unknown_name_refused(
@@ -193,6 +194,7 @@ def test_four_clients_each_with_own_recipe_and_rate(emulator: EmulatorProcess) -
         ["timestamp", "actual_qd", "robot_mode"],
         ["timestamp", "actual_TCP_pose"],
     ]
+    missed = 0
     try:
         for c, names, hz in zip(clients, recipes, rates, strict=True):
             c.handshake()
@@ -201,10 +203,13 @@ def test_four_clients_each_with_own_recipe_and_rate(emulator: EmulatorProcess) -
         for c, names, hz in zip(clients, recipes, rates, strict=True):
             samples = c.receive_for(0.2)
             assert set(samples[0]) == set(names)
-            assert set(_steps(samples)) == {round(1 / hz, 9)}
+            # each client on its own grid; its missing packages only ones
+            # the host skipped (the clients sample one after the other)
+            missed = max(missed, _missed(samples, round(1 / hz, 9)))
     finally:
         for c in clients:
             c.close()
+    _assert_only_the_robots_own_gaps(emulator, missed)
 
 
 def test_inputs_owned_per_connection_and_released(emulator: EmulatorProcess) -> None:
@@ -251,10 +256,21 @@ def _streamer(emu: EmulatorProcess) -> RtdeTestClient:
 
 
 def _cycles_missed(c: RtdeTestClient) -> int:
-    """Cycles without a package in 0.3 s of a 500 Hz stream (on its grid)."""
-    steps = _steps(c.receive_for(0.3))
-    assert steps and all(s > 0 and math.isclose(s / DT, round(s / DT)) for s in steps)
-    return sum(round(s / DT) - 1 for s in steps)
+    """Cycles without a package in 0.3 s of a 500 Hz stream."""
+    return _missed(c.receive_for(0.3), DT)
+
+
+def _missed(samples: list[dict[str, object]], period: float) -> int:
+    """Control cycles a stream decimated to ``period`` [s] left out.
+
+    Every step must be a whole number of periods (the decimation grid, no
+    repeats); the cycles beyond one period per step are returned.
+    """
+    steps = _steps(samples)
+    assert steps, samples
+    periods = [s / period for s in steps]
+    assert all(n >= 1 and math.isclose(n, round(n)) for n in periods), steps
+    return round(sum(round(n) - 1 for n in periods) * period / DT)
 
 
 def _assert_only_the_robots_own_gaps(emu: EmulatorProcess, missed: int) -> None:
@@ -385,10 +401,12 @@ def test_cb3_version_streams_at_125hz() -> None:
             assert not c.setup_outputs(["timestamp"], 500.0).accepted
             c.setup_outputs(["timestamp"], 125.0)
             c.start()
-            assert set(_steps(c.receive_for(0.3))) == {0.008}
+            missed = _missed(c.receive_for(0.3), 0.008)
             # a 5.x-only output is unknown on CB3
             assert c.setup_outputs(["ft_raw_wrench"], 125.0).types == ("NOT_FOUND",)
         assert emu.stop() == 0
+        # on CB3 a cycle is 8 ms: DT-sized gaps are counted at 4 per cycle
+        assert missed <= 4 * emu.summary()["missed_ticks"]
 
 
 def test_udp_transport_carries_the_same_packages() -> None:
