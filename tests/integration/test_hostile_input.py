@@ -211,6 +211,7 @@ class Monitor:
         self.max_speed = 0.0
         self.max_dv = 0.0
         self._last: tuple[float, ...] | None = None
+        self._last_t = 0.0
 
     def see(self, state: dict[str, Any]) -> dict[str, Any]:
         qd = state["actual_qd"]
@@ -218,11 +219,16 @@ class Monitor:
         for x, limit in zip(qd, QD_MAX, strict=True):
             assert abs(x) <= limit * (1 + EPS), f"joint speed {x} over {limit}"
         self.max_speed = max(self.max_speed, *(abs(x) for x in qd))
+        t = state["timestamp"]
         if self._last is not None:
-            dv = max(abs(a - b) for a, b in zip(qd, self._last, strict=True))
+            # per control cycle: cycles the emulator's host skipped (robot
+            # time counts them) put several physics steps between packages
+            cycles = max(1, round((t - self._last_t) / DT))
+            dv = max(abs(a - b) for a, b in zip(qd, self._last, strict=True)) / cycles
             assert dv <= DV_MAX * (1 + 1e-6) + EPS, f"speed step {dv} over {DV_MAX}"
             self.max_dv = max(self.max_dv, dv)
         self._last = qd
+        self._last_t = t
         self.packages += 1
         return state
 
