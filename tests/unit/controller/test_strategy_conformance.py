@@ -19,15 +19,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from controller.command_guard import CommandGuard
 from controller.geometry import compute_scene
 from controller.model import RobotModel
+from controller.safety import SafetyLayer
 from controller.simulate import simulate
 from controller.strategies import REGISTRY, build_strategy
 from controller.strategies.base import AvoidanceStrategy, KinematicState
 from controller.strategies.params import Mode
 from protocol.process.config import ConfigError
 from protocol.world.robots import IIWA7, UR5E, RobotDescription
-from robot_emulator.kinematics import link_transforms
+from robot_emulator.kinematics import capsule_segments_in_base, link_transforms
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
     DT,
@@ -188,6 +190,69 @@ def test_closing_obstacle_never_pushes_clearance_below_zero(
     ]
     assert min(clearance) > 0.0
     assert np.all(np.abs(result.qd) <= model.qd_max * (1 + 1e-12))
+
+
+def _head_on(
+    robot: RobotDescription, link: int, side: Array, speed: float
+) -> tuple[Array, Array, float]:
+    """A sphere (r 0.05 m) heading at the middle of capsule ``link`` of the
+    arm held at ``home_q``, square to the link from direction ``side``, at
+    ``speed`` [m/s] from 0.3 m off its surface, stopping 10 mm inside the
+    held capsule: left where it is, the arm would be hit.
+
+    Returns:
+        (start [m], velocity [m/s], stop time [s]).
+    """
+    a, b, radius = capsule_segments_in_base(robot, np.array(robot.home_q))[link]
+    axis = (b - a) / np.linalg.norm(b - a)
+    normal = side - (side @ axis) * axis
+    if np.linalg.norm(normal) < 0.3 * np.linalg.norm(side):  # nearly along the link
+        normal = np.cross(
+            axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0]
+        )
+    normal /= np.linalg.norm(normal)
+    middle = 0.5 * (a + b)
+    stop = middle + normal * (radius + 0.05 - 0.010)
+    start = middle + normal * (radius + 0.05 + 0.3)
+    travel = float(np.linalg.norm(stop - start))
+    return start, (stop - start) / travel * speed, travel / speed
+
+
+@pytest.mark.parametrize("speed", [0.2, 0.5])
+def test_with_the_layer_a_closing_obstacle_never_touches(
+    strategy_class: type[AvoidanceStrategy], robot: RobotDescription, speed: float
+) -> None:
+    # Spheres head square at three links of the held arm (the forearm, the
+    # wrist, the link before the tool) from three directions, at up to
+    # 0.5 m/s, and stop where the held arm would be hit. With the layer and
+    # the guard (the networked loop's chain), whatever the strategy, the
+    # ground-truth clearance (the emulator's FK) stays positive.
+    model = MODELS[robot.name]
+    p0, r0 = home_pose_of(robot)
+    n = len(robot.capsules)
+    sides = (
+        np.array([0.0, 1.0, 0.3]),
+        np.array([1.0, -0.4, 0.2]),
+        np.array([0.0, 0.0, 1.0]),
+    )
+    for link, side in zip((n // 2, n - 2, n - 1), sides, strict=True):
+        start, velocity, stop_s = _head_on(robot, link, side, speed)
+        obstacles = moving_sphere(start, velocity, stop_s)
+        assert (
+            ground_truth_clearance(np.array(robot.home_q), obstacles(stop_s), robot)
+            < 0.0
+        )
+        layer = SafetyLayer(robot.qd_max, robot.qdd_max, robot.q_min, robot.q_max, DT)
+        result = simulate(
+            _build(strategy_class), model, np.array(robot.home_q), hold(p0, r0),
+            obstacles, duration_s=stop_s + 1.0,
+            guard=CommandGuard(robot.qd_max, robot.qdd_max, DT), safety=layer,
+        )  # fmt: skip
+        clearance = [
+            ground_truth_clearance(q, obstacles(t), robot)
+            for t, q in zip(result.t[::2], result.q[::2], strict=True)
+        ]
+        assert min(clearance) > 0.0, (robot.capsules[link].name, min(clearance))
 
 
 def test_scene_jacobians_match_finite_differences() -> None:
