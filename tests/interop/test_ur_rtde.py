@@ -497,6 +497,9 @@ def test_control_protective_stop_at_a_joint_limit_and_recovery(
     if r.getRuntimeState() != RUNTIME_PLAYING:
         d.play()  # resume the paused program
     assert wait_until(lambda: r.getRuntimeState() == RUNTIME_PLAYING)
+    # The control interface reads its own stream: wait until it sees the
+    # script running too (CI saw speedJ refused 80 ms after the release).
+    assert wait_until(c.isProgramRunning)
     back = [0.0, 0.0, -0.5, 0.0, 0.0, 0.0]
     stream(lambda: c.speedJ(back, 4.0, 0.002), 0.2)
     assert close(r.getActualQd(), back), r.getActualQd()
