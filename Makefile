@@ -24,8 +24,7 @@ STRESS_ARGS ?= tests/integration tests/interop
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
 	@echo "                     controller on loopback, test case 2 in mode I (ARGS=... for more)"
-	@echo "make test            set up .venv and run lint, types, import contracts, then the"
-	@echo "                     unit tests beside the integration tests"
+	@echo "make test            set up .venv and run lint, types, import contracts, tests"
 	@echo "make unit            the unit tests (on every core) with protocol's coverage gate"
 	@echo "make integration     the integration and interop tests (real processes on loopback)"
 	@echo "make test-stress     the integration tests with a CPU hog on every core beside them"
@@ -88,23 +87,11 @@ unit: $(DEV_STAMP)
 integration: $(DEV_STAMP)
 	$(BIN)/python -m pytest --durations=15 tests/integration tests/interop $(ARGS)
 
-# make test runs the unit tests beside the integration tests. The integration
-# tests run one real-time process set at a time and leave about one of the two
-# cores idle (2026-12-20: 6 min 15 s of CPU in 6 min 40 s of wall time); the
-# unit tests fill it at nice 19, taking only CPU the real-time processes leave.
-# They are the CPU hog the integration tests must hold beside anyway (make
-# test-stress runs a harsher one). Their output goes to UNIT_LOG and is shown
-# when both are done; make test fails if either does.
-UNIT_LOG := $(VENV)/unit-tests.log
-test: lint typecheck imports
-	@echo "make test: unit tests beside the integration tests, at nice 19 (output: $(UNIT_LOG), shown at the end)"
-	@rm -f $(UNIT_LOG).rc; \
-	( nice -n 19 $(MAKE) --no-print-directory unit > $(UNIT_LOG) 2>&1; echo $$? > $(UNIT_LOG).rc ) & \
-	$(MAKE) --no-print-directory integration; integration=$$?; wait; \
-	echo "======================== unit tests ($(UNIT_LOG)) ========================"; \
-	cat $(UNIT_LOG); unit=$$(cat $(UNIT_LOG).rc 2>/dev/null || echo 1); \
-	echo "make test: unit tests exit $$unit, integration tests exit $$integration"; \
-	test "$$unit" -eq 0 && test "$$integration" -eq 0
+# Serial on purpose: the unit tests beside the integration tests (at nice 19)
+# took make test from 9 min 16 s to 6 min 25 s, but both clean-clone runs so
+# went red (a test client stalled past the 10 ms watchdog; ur_rtde's control
+# stream lagging its receive stream): docs/testing.md.
+test: lint typecheck imports unit integration
 
 # The timing-dependent tests with a CPU hog on every core beside them.
 test-stress: $(DEV_STAMP)
