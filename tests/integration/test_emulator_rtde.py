@@ -256,32 +256,33 @@ def _streamer(emu: EmulatorProcess) -> RtdeTestClient:
 
 
 def _cycles_missed(c: RtdeTestClient) -> int:
-    """Cycles without a package in 0.3 s of a 500 Hz stream."""
+    """Packages missing from 0.3 s of a 500 Hz stream."""
     return _missed(c.receive_for(0.3), DT)
 
 
 def _missed(samples: list[dict[str, object]], period: float) -> int:
-    """Control cycles a stream decimated to ``period`` [s] left out.
+    """Packages a stream decimated to ``period`` [s] left out.
 
     Every step must be a whole number of periods (the decimation grid, no
-    repeats); the cycles beyond one period per step are returned.
+    repeats); the periods beyond one per step are returned. A skipped control
+    cycle on the grid costs a decimated stream one package.
     """
     steps = _steps(samples)
     assert steps, samples
     periods = [s / period for s in steps]
     assert all(n >= 1 and math.isclose(n, round(n)) for n in periods), steps
-    return round(sum(round(n) - 1 for n in periods) * period / DT)
+    return sum(round(n) - 1 for n in periods)
 
 
 def _assert_only_the_robots_own_gaps(emu: EmulatorProcess, missed: int) -> None:
-    """Every cycle the stream missed is one the emulator's host skipped.
+    """Every package the stream missed is owed to a cycle the host skipped.
 
     Robot time counts the cycles an overrun skipped (a stolen vCPU beside a
     CPU hog), so those show as gaps; a misbehaving client must cause none.
     """
     assert emu.stop() == 0, emu.log_text()
     skipped = emu.summary()["missed_ticks"]
-    assert missed <= skipped, f"{missed} cycles missing, {skipped} skipped by the host"
+    assert missed <= skipped, f"{missed} packages missing, {skipped} cycles skipped"
 
 
 def test_unknown_package_type_gets_text_and_connection_goes_on(
@@ -404,9 +405,8 @@ def test_cb3_version_streams_at_125hz() -> None:
             missed = _missed(c.receive_for(0.3), 0.008)
             # a 5.x-only output is unknown on CB3
             assert c.setup_outputs(["ft_raw_wrench"], 125.0).types == ("NOT_FOUND",)
-        assert emu.stop() == 0
-        # on CB3 a cycle is 8 ms: DT-sized gaps are counted at 4 per cycle
-        assert missed <= 4 * emu.summary()["missed_ticks"]
+        # on CB3 the control cycle itself is 8 ms
+        _assert_only_the_robots_own_gaps(emu, missed)
 
 
 def test_udp_transport_carries_the_same_packages() -> None:
