@@ -222,8 +222,8 @@ def _head_on(
 def test_with_the_layer_a_closing_obstacle_never_touches(
     strategy_class: type[AvoidanceStrategy], robot: RobotDescription, speed: float
 ) -> None:
-    # Spheres head square at three links of the held arm (the forearm, the
-    # wrist, the link before the tool) from three directions, at up to
+    # Spheres head square at three links of the held arm (the middle of the
+    # chain, the last-but-one and the last) from three directions, at up to
     # 0.5 m/s, and stop where the held arm would be hit. With the layer and
     # the guard (the networked loop's chain), whatever the strategy, the
     # ground-truth clearance (the emulator's FK) stays positive.
