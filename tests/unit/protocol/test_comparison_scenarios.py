@@ -34,17 +34,9 @@ from robot_emulator.kinematics import (
     tcp_pose,
     tcp_transform,
 )
+from tests.unit.protocol.scenario_sets import COMPARISON_UR5E as COMPARISON
 
 Array = npt.NDArray[np.float64]
-COMPARISON = [
-    "blocked_path",
-    "elbow_approach",
-    "elbow_axis_approach",
-    "fast_crossing",
-    "frozen_crossing",
-    "pinch",
-    "self_collision",
-]
 FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 NAMES = [c.name for c in UR5E.capsules]
 STRUCTURAL_PAIRS = {("base", "upper_arm"), ("wrist_1", "wrist_3")}

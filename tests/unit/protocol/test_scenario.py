@@ -32,6 +32,7 @@ from protocol.world.scenario_file import (
     parse_scenario,
 )
 from robot_emulator.kinematics import capsule_segments_in_base, tcp_pose
+from tests.unit.protocol.scenario_sets import COMPARISON_IIWA7, COMPARISON_UR5E
 
 Vec3 = tuple[float, float, float]
 SHIPPED = ["case1", "case2", "case3", "iiwa_case2", "iiwa_case3", "moving_crowd"]
@@ -42,24 +43,6 @@ FIXED_CAPSULES = {
     "iiwa7": {"base", "link_1", "shoulder", "link_2", "link_3", "elbow"},
 }
 """Capsules up to the elbow, which no shipped obstacle may reach at q0."""
-COMPARISON_UR5E = [
-    "blocked_path",
-    "elbow_approach",
-    "elbow_axis_approach",
-    "fast_crossing",
-    "frozen_crossing",
-    "pinch",
-    "self_collision",
-]
-# Reach the elbow (or block the path) on purpose: checked in test_iiwa_scenarios.py,
-# not by this file's keep-clear tests.
-COMPARISON_IIWA7 = [
-    "iiwa_blocked_path",
-    "iiwa_elbow_approach",
-    "iiwa_fast_crossing",
-    "iiwa_frozen_crossing",
-]
-"""The UR5e comparison set; its own tests: ``test_comparison_scenarios.py``."""
 FORMAT_MD = Path(__file__).resolve().parents[3] / "protocol/world/scenarios/FORMAT.md"
 FD_STEP_S = 1e-6
 
