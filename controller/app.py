@@ -35,6 +35,7 @@ paused: the robot is never left with a velocity target.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import gc
 import json
 import logging
@@ -68,7 +69,9 @@ from controller.strategies.base import TaskReference
 from protocol.process.config import project_version
 from protocol.process.realtime import Scheduling, current_scheduling
 from protocol.process.signals import stop_on_signals
+from protocol.process.start_gate import StartGate
 from protocol.rtde import command_channel as cc
+from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import get_description
 from protocol.world.scenario import Scenario
 from protocol.world.scenario_file import load_scenario
@@ -76,6 +79,9 @@ from protocol.world.scenario_file import load_scenario
 __all__ = ["run"]
 
 log = logging.getLogger(__name__)
+
+_WARM_UP_CYCLES: Final = 8
+"""Cycles of :meth:`_Run._warm_up` before the start."""
 
 PERIOD_NS: Final = 2_000_000
 """Nominal cycle at 500 Hz [ns]; a compute longer than this is a deadline miss."""
@@ -96,17 +102,29 @@ def _orientation_error(r: np.ndarray[Any, Any], r_d: np.ndarray[Any, Any]) -> fl
     return math.acos(min(1.0, max(-1.0, cos)))
 
 
+def _prepare_policy(policy: CyclePolicy) -> None:
+    """A strategy's one-off set-up (``prepare(model)``, if it has one), the policy's."""
+    prepare = getattr(policy.step.strategy, "prepare", None)
+    if callable(prepare):
+        prepare(policy.step.model)
+    policy.prepare()
+
+
 class _Run:
     """One controller run: the objects and counters of :func:`run`."""
 
-    def __init__(self, config: ControllerConfig, stop: threading.Event) -> None:
+    def __init__(
+        self,
+        config: ControllerConfig,
+        stop: threading.Event,
+        gate: StartGate | None = None,
+    ) -> None:
         self.config = config
         self.stop = stop
+        self.gate = gate if gate is not None else StartGate(config.start_at_ns)
         self.scenario: Scenario = load_scenario(config.scenario)
         self.description = get_description(self.scenario.robot)
         self.model = RobotModel.from_description(self.description)
-        strategy = strategy_class(config.strategy)(config.strategy_params)
-        self.step = ControlStep(self.model, strategy)
         self.duration_s = (
             config.duration_s
             if config.duration_s is not None
@@ -115,29 +133,10 @@ class _Run:
         self.link = self._new_link()
         # In a cell of several arms: the others' capsules (None: a single arm).
         self.arm_link = ArmLink.from_config(config, self.description)
-        dt = 1.0 / config.frequency_hz
-        self.guard = CommandGuard(self.description.qd_max, self.description.qdd_max, dt)
-        self.safety = (
-            SafetyLayer(
-                self.description.qd_max,
-                self.description.qdd_max,
-                self.description.q_min,
-                self.description.q_max,
-                dt,
-            )
-            if config.safety
-            else None
-        )
-        self.policy = CyclePolicy(
-            self.step,
-            self.guard,
-            self.safety,
-            PolicyParams(
-                stale_after_s=config.stale_after_s,
-                stale_speed_bound=config.stale_speed_bound,
-                blocked_after_s=config.blocked_after_s,
-            ),
-        )
+        self.policy = self._new_policy(self.model)
+        self.step = self.policy.step
+        self.guard = self.policy.guard
+        self.safety = self.policy.safety
         self._accel_max = max(self.description.qdd_max)
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
@@ -181,11 +180,13 @@ class _Run:
         if self.arm_link is not None:
             self.arm_link.open()
         self.link.connect()
-        # Everything allocated so far lives for the whole run: keep it out of the
-        # collector's generations so a GC pass never walks it mid-cycle.
-        gc.freeze()
         try:
             state = self.link.start()
+            self._prepare(state)
+            # Everything allocated so far lives for the whole run: keep it out
+            # of the collector's generations so a GC pass never walks it
+            # mid-cycle.
+            gc.freeze()
             state = self._wait_for_start(state, subscriber)
             self._loop(state, subscriber)
         except BaseException as exc:
@@ -203,13 +204,94 @@ class _Run:
                 self.arm_link.close(stopped=self.stopped_by == "end of scenario")
         return self._summary(subscriber)
 
+    def _new_policy(self, model: RobotModel) -> CyclePolicy:
+        """The cycle policy the configuration asks for, on ``model``."""
+        config = self.config
+        desc = self.description
+        dt = 1.0 / config.frequency_hz
+        strategy = strategy_class(config.strategy)(config.strategy_params)
+        safety = (
+            SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, dt)
+            if config.safety
+            else None
+        )
+        return CyclePolicy(
+            ControlStep(model, strategy),
+            CommandGuard(desc.qd_max, desc.qdd_max, dt),
+            safety,
+            PolicyParams(
+                stale_after_s=config.stale_after_s,
+                stale_speed_bound=config.stale_speed_bound,
+                blocked_after_s=config.blocked_after_s,
+            ),
+        )
+
+    def _prepare(self, state: RobotState) -> None:
+        """One-off set-up at the arm's first measured ``q``, before the start.
+
+        A strategy's own (e.g. its self-collision pairs) and the policy's
+        (the layer's self pairs), ~0.1 s; then a few warm-up cycles on a
+        throwaway policy of the same configuration (its own model, guard,
+        layer and counters) with an obstacle closing on the tool, so that
+        the first real cycle runs code that already ran. Without both, the
+        first cycle took 20-140 ms and the robot's watchdog tripped at the
+        start.
+        """
+        q = np.asarray(state.q, dtype=np.float64)
+        qd = np.asarray(state.qd, dtype=np.float64)
+        self.model.update(q)
+        _prepare_policy(self.policy)
+        warm_model = RobotModel.from_description(self.description)
+        warm_model.update(q)
+        warm = self._new_policy(warm_model)
+        _prepare_policy(warm)
+        self._warm_up(warm, q, qd)
+
+    def _warm_up(self, policy: CyclePolicy, q: Any, qd: Any) -> None:
+        """Run ``policy`` for a few cycles at ``q`` with a sphere nearing the tool."""
+        model = policy.step.model
+        policy.reset(qd)
+        tcp = model.tcp_position()
+        reference = TaskReference(
+            p_d=tcp, R_d=model.tcp_rotation(), v_d=np.zeros(3), w_d=np.zeros(3)
+        )
+        dt = 1.0 / self.config.frequency_hz
+        for k in range(_WARM_UP_CYCLES):
+            # From 0.2 m down to 0.06 m off the tool centre, approaching.
+            gap = 0.2 - 0.14 * k / max(_WARM_UP_CYCLES - 1, 1)
+            centre = tcp + np.array([gap, 0.0, 0.0])
+            sphere = Obstacle(
+                0,
+                Shape.SPHERE,
+                (float(centre[0]), float(centre[1]), float(centre[2])),
+                size=(0.03,),
+                velocity=(-0.3, 0.0, 0.0),
+            )
+            policy.cycle(q, qd, (sphere,), age_s=0.0, reference=reference, dt=dt)
+
     def _wait_for_start(
         self, state: RobotState, subscriber: ObstacleSubscriber
     ) -> RobotState:
-        start_at = self.config.start_at_ns
-        if start_at is None:
-            return state
-        while time.time_ns() < start_at:
+        """Hold the arm still until the run's start instant (if it has one).
+
+        With the start gate open the instant arrives on stdin (the launcher
+        writes it once every process is ready); the config then carries it.
+
+        Raises:
+            ControllerError: The gate closed without an instant.
+            KeyboardInterrupt: Stopped while waiting.
+        """
+        gate = self.gate
+        if gate.waiting:
+            log.info("start gate: holding still until the start instant (stdin)")
+        while True:
+            start_at = gate.start_at_ns
+            if start_at is None and not gate.waiting:
+                if gate.error is not None:
+                    raise ControllerError(f"no start instant: {gate.error}")
+                return state  # no shared start: go now
+            if start_at is not None and time.time_ns() >= start_at:
+                break
             if self.stop.is_set():
                 raise KeyboardInterrupt
             subscriber.poll()
@@ -222,6 +304,8 @@ class _Run:
                 self.config.stop_deceleration,
             )
             state = self.link.receive_state()
+        if self.config.start_at_ns != start_at:
+            self.config = dataclasses.replace(self.config, start_at_ns=start_at)
         return state
 
     def _loop(self, state: RobotState, subscriber: ObstacleSubscriber) -> None:
@@ -234,12 +318,6 @@ class _Run:
         self._anchor_task_clock(state, 0.0)
         q = np.asarray(state.q, dtype=np.float64)
         model.update(q)
-        # One-off set-up a strategy may offer (e.g. its self-collision pairs),
-        # here rather than in the first cycle's budget.
-        prepare = getattr(self.step.strategy, "prepare", None)
-        if callable(prepare):
-            prepare(model)
-        self.policy.prepare()
         p0 = model.tcp_position()
         start_position = (float(p0[0]), float(p0[1]), float(p0[2]))
         r_start = np.array(model.tcp_rotation(), dtype=np.float64)
@@ -564,6 +642,7 @@ def run(
     *,
     stop: threading.Event | None = None,
     scheduling: Scheduling | None = None,
+    gate: StartGate | None = None,
 ) -> dict[str, Any]:
     """Run the controller until the scenario ends or ``stop`` is set.
 
@@ -573,17 +652,18 @@ def run(
     (``config``, one table per process: ``{"controller": {...}}``, see
     :func:`controller.config.effective_config`) and ``scheduling``: the
     process's real-time request as the CLI made it (``scheduling``), else the
-    policy in force.
+    policy in force. ``gate`` holds the run's start instant when it arrives
+    later (``--start-at-ns stdin``); without one, ``config.start_at_ns``.
 
     Raises:
-        ControllerError: the robot or the feed could not be reached, or the robot
-            refused the setup.
+        ControllerError: the robot or the feed could not be reached, the robot
+            refused the setup, or the start gate closed without an instant.
     """
     signals = contextlib.ExitStack()  # SIGINT/SIGTERM while no stop is given
     if stop is None:
         stop = threading.Event()
         signals.enter_context(stop_on_signals(stop.set))
-    run_ = _Run(config, stop)
+    run_ = _Run(config, stop, gate)
     try:
         try:
             session = zenoh.open(run_._zenoh_config())

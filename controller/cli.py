@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
+import threading
 from collections.abc import Sequence
 
 from controller import app, ideal
@@ -17,6 +19,7 @@ from protocol.process.config import (
     setting,
 )
 from protocol.process.realtime import enter_realtime
+from protocol.process.start_gate import StartGate, start_instant
 from protocol.world.scenario_file import ScenarioError
 
 __all__ = ["config_from_args", "main"]
@@ -64,7 +67,12 @@ def _parser() -> argparse.ArgumentParser:
         "e.g. --strategy-set v_rep=1.5 (repeatable; = --set strategy.<name>.KEY)",
     )
     p.add_argument("--duration", type=float, help="run length [s]")
-    p.add_argument("--start-at-ns", type=int, help="shared scenario start (time_ns)")
+    p.add_argument(
+        "--start-at-ns",
+        type=start_instant,
+        help="shared scenario start (time_ns), or 'stdin': hold still once "
+        "connected and read it as one line on stdin (the launcher's start gate)",
+    )
     p.add_argument(
         "--feed-connect",
         action="append",
@@ -133,7 +141,7 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
         "mode": args.mode,
         "strategy": args.strategy,
         "duration_s": args.duration,
-        "start_at_ns": args.start_at_ns,
+        "start_at_ns": args.start_at_ns if isinstance(args.start_at_ns, int) else None,
         "feed_connect": tuple(args.feed_connect) if args.feed_connect else None,
         "cell": args.cell,
         "zenoh_config": args.zenoh_config,
@@ -148,6 +156,16 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
     return load_config(
         args.config, overrides, sets=args.set, strategy_sets=args.strategy_set
     )
+
+
+def _start_gate(value: int | str | None) -> StartGate:
+    """The ``--start-at-ns`` gate; ``stdin``: read on a daemon thread."""
+    gate = StartGate.from_argument(value)
+    if gate.waiting:
+        threading.Thread(
+            target=gate.read_from, args=(sys.stdin,), name="start-gate", daemon=True
+        ).start()
+    return gate
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -167,7 +185,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.ideal:
             ideal.run_ideal(config)
             return 0
-        summary = app.run(config, scheduling=enter_realtime(config.rt_priority, log))
+        summary = app.run(
+            config,
+            scheduling=enter_realtime(config.rt_priority, log),
+            gate=_start_gate(args.start_at_ns),
+        )
     except (ScenarioError, KeyError) as exc:
         log.error("%s", exc)
         return 2

@@ -12,7 +12,9 @@ Theory of operation
 -------------------
 Every process is started with ``python -m <package>`` (deploy imports none of
 their insides), on free loopback ports, all with one shared start instant
-(``--start-at-ns``) and the cell's name as zenoh key cell.
+(the start gate of :mod:`deploy.launcher`: every process waits for it on stdin,
+and it is given once both controllers hold still) and the cell's name as zenoh
+key cell.
 
 * **One feed** runs the first arm's scenario: a cell's arm scenarios have no
   obstacles of their own (the cell loader refuses them), so the feed only
@@ -56,8 +58,10 @@ from deploy.launcher import (
     _stop,
     _wait_ready,
     emulator_command,
+    open_gate,
 )
 from deploy.rundir import link_latest, read_json, stamped_dir
+from protocol.process.start_gate import FROM_STDIN
 from protocol.world.cell import Cell
 from protocol.world.scenario_file import CellError, load_cell
 
@@ -65,10 +69,6 @@ __all__ = ["CellOptions", "main", "run_cell"]
 
 log = logging.getLogger(__name__)
 
-START_LEAD_S: Final = 6.0
-"""Launch to scenario start [s]. The five processes import on two cores at
-once: the controllers were ready 3.3 s after launch on the 2-core VM
-(2026-12-20, ``python -m deploy.cell``, their ``ready:`` log lines)."""
 ORDINARY_SCHEDULING: Final = ("--set", "rt_priority=0")
 """Every process of a cell runs under the ordinary scheduler, unless its
 ``--*-set rt_priority=N`` says otherwise. Five processes at 500 Hz on one small
@@ -76,8 +76,6 @@ PC ask for about all of its cores; under ``SCHED_FIFO`` they then hit the
 kernel's real-time bandwidth limit (95 % of each second) and all stall at once
 for the rest of the second, where the ordinary scheduler degrades smoothly
 (docs/performance.md, "Real-time scheduling and the emulator's spin")."""
-"""From starting the processes to the shared start instant [s]: five Python
-processes import pinocchio and zenoh on two cores in 3-5 s."""
 SETTLE_S: Final = 1.0
 """The controllers' ``settle_s``: control after the task ends [s]."""
 
@@ -157,8 +155,7 @@ def run_cell(
     }
     exit_codes: dict[str, int] = {}
     try:
-        start_at_ns = time.time_ns() + int(START_LEAD_S * 1e9)
-        common = ["--cell", cell.name, "--start-at-ns", str(start_at_ns)]
+        common = ["--cell", cell.name, "--start-at-ns", FROM_STDIN]
         feed = _start(
             "feed",
             [
@@ -188,7 +185,6 @@ def run_cell(
                         scenario=arm.scenario_arg,
                         q0=arm.scenario.q0,
                         summary=arm_dir / "emulator_summary.json",
-                        start_at_ns=start_at_ns,
                     ),
                     "--cell",
                     cell.name,
@@ -256,6 +252,7 @@ def run_cell(
             )
             processes.append(controller)
             controllers[arm.name] = controller
+        start_at_ns = open_gate(processes, list(controllers.values()))
         for name, controller in controllers.items():
             exit_codes[f"controller-{name}"] = controller.proc.wait()
         if time.time_ns() < start_at_ns:  # pragma: no cover (a controller failed)

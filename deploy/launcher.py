@@ -6,10 +6,16 @@ Each process is started with ``python -m <package>`` (never imported: they are
 separate programs, as on a real cell where the robot is another machine), its
 log goes to ``<run>/<process>.log``, and the launcher reads their ``ready:``
 lines for the ports they bound (all ports are free ones, so runs never collide).
-All three get the same scenario and the same ``--start-at-ns``: a wall-clock
-instant a little after every process is ready, from which each keeps its own
-scenario clock (the emulator on its control cycles, the feed on its publish
-deadlines, the controller on the robot's timestamps). The controller ends by
+All three get the same scenario and the same start instant through the
+*start gate* (:mod:`protocol.process.start_gate`): each is started with
+``--start-at-ns stdin``, and once the emulator and the feed say ``ready:`` and
+the controller says it is connected and holding still (``start gate:``), the
+launcher writes one wall-clock instant, :data:`START_GATE_LEAD_S` ahead, to
+all their stdins. So however long a process takes to load (the controller's
+compiled kernels, a machine under load), the run starts when all are ready.
+From that instant each keeps its own scenario clock (the emulator on its
+control cycles, the feed on its publish deadlines, the controller on the
+robot's timestamps). The controller ends by
 itself when the scenario is over; the launcher then stops the feed and the
 emulator with SIGTERM and merges the three summaries into ``summary.json``.
 """
@@ -35,17 +41,20 @@ import numpy as np
 
 from deploy.plots import plot_run
 from deploy.rundir import link_latest, read_json, stamped_dir
+from protocol.process.start_gate import FROM_STDIN
 from protocol.world.scenario_file import load_scenario
 
-__all__ = ["RunOptions", "RunProcesses", "emulator_command", "launch"]
+__all__ = ["RunOptions", "RunProcesses", "emulator_command", "launch", "open_gate"]
 
 log = logging.getLogger(__name__)
 
 READY_TIMEOUT_S: Final = 30.0
-START_LEAD_S: Final = 3.0
-"""Launch to scenario start [s]. The three processes were ready 1.1-1.5 s after
-launch on the 2-core VM (2026-12-20, ``python -m deploy``, their ``ready:``
-log lines); one later than the start is logged as a warning."""
+START_GATE_LEAD_S: Final = 0.5
+"""From the gate opening (every process ready) to scenario time 0 [s]: time
+for each process to read the instant (a daemon thread each) beside a busy
+machine; the emulator anchors it to the first of its ticks at or after it."""
+GATE_MARKER: Final = "start gate:"
+"""The log line of a process that holds still until the instant arrives."""
 _ADDRESS: Final = re.compile(r"(?P<host>[\d.]+):(?P<port>\d+) \((?P<name>\w+)\)")
 
 
@@ -95,6 +104,8 @@ class _Process:
     lines: list[str] = field(default_factory=list)
     ready: threading.Event = field(default_factory=threading.Event)
     on_line: Callable[[str], None] | None = None
+    gated: threading.Event = field(default_factory=threading.Event)
+    """Set on the process's :data:`GATE_MARKER` line (waiting for the instant)."""
 
 
 class RunProcesses(dict[str, "subprocess.Popen[str]"]):
@@ -110,14 +121,22 @@ class RunProcesses(dict[str, "subprocess.Popen[str]"]):
         restart_args: dict[str, list[str]],
         ports: dict[str, int],
         feed_endpoint: str,
+        start_at_ns: int,
     ) -> None:
         super().__init__({p.name: p.proc for p in processes})
+        self.start_at_ns = start_at_ns
+        """The run's start instant [ns, wall clock] (what the gate gave)."""
         self._processes = processes
         self._restart_args = restart_args
         self.ports = ports
         """The emulator's ports by name (``rtde``, ``dashboard``, ``script``, …)."""
         self.feed_endpoint = feed_endpoint
         """The feed's zenoh endpoint (``tcp/127.0.0.1:PORT``)."""
+
+    def wait_until(self, scenario_s: float) -> None:
+        """Sleep until scenario time ``scenario_s`` [s] (wall clock, from the start)."""
+        due_ns = self.start_at_ns + int(scenario_s * 1e9)
+        time.sleep(max(0.0, (due_ns - time.time_ns()) / 1e9))
 
     def restart(self, name: str, *, downtime_s: float = 0.0) -> subprocess.Popen[str]:
         """Kill ``name`` (SIGKILL), wait ``downtime_s``, start it again, wait ready.
@@ -133,7 +152,12 @@ class RunProcesses(dict[str, "subprocess.Popen[str]"]):
         time.sleep(downtime_s)
         suffix = sum(1 for p in self._processes if p.name == name)
         log_path = old.log_path.with_name(f"{old.log_path.stem}.{suffix}.log")
-        args = self._restart_args.get(name, list(old.args))
+        # Later flags win: the start instant is known now, no gate.
+        args = [
+            *self._restart_args.get(name, list(old.args)),
+            "--start-at-ns",
+            str(self.start_at_ns),
+        ]
         new = _start(name, args, log_path, old.on_line)
         _wait_ready(new)
         self._processes[index] = new
@@ -157,8 +181,10 @@ def _start(
     on_line: Callable[[str], None] | None,
 ) -> _Process:
     log_path.parent.mkdir(parents=True, exist_ok=True)
+    gated = _gate_requested(args)
     proc = subprocess.Popen(
         [sys.executable, "-m", *args],
+        stdin=subprocess.PIPE if gated else subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -180,17 +206,60 @@ def _pump(p: _Process) -> None:
             p.lines.append(text)
             if "ready:" in text:
                 p.ready.set()
+            if GATE_MARKER in text:
+                p.gated.set()
             if p.on_line is not None:
                 p.on_line(text)
 
 
 def _wait_ready(p: _Process) -> str:
+    _wait_event(p, p.ready, "start")
+    return next(line for line in p.lines if "ready:" in line)
+
+
+def _wait_event(p: _Process, event: threading.Event, what: str) -> None:
     deadline = time.monotonic() + READY_TIMEOUT_S
-    while not p.ready.wait(0.1):
+    while not event.wait(0.1):
         if p.proc.poll() is not None or time.monotonic() > deadline:
             tail = "\n".join(p.lines[-15:])
-            raise RuntimeError(f"{p.name} did not start (see {p.log_path}):\n{tail}")
-    return next(line for line in p.lines if "ready:" in line)
+            raise RuntimeError(f"{p.name} did not {what} (see {p.log_path}):\n{tail}")
+
+
+def _gate_requested(args: Sequence[str]) -> bool:
+    """Whether ``args`` ask for the start gate (the last ``--start-at-ns`` wins)."""
+    values = [args[i + 1] for i, a in enumerate(args[:-1]) if a == "--start-at-ns"]
+    return bool(values) and values[-1] == FROM_STDIN
+
+
+def open_gate(processes: Sequence[_Process], holding: Sequence[_Process]) -> int:
+    """Wait until ``holding`` hold still, then give every gated process the start.
+
+    Args:
+        processes: Every process of the run; those started with
+            ``--start-at-ns stdin`` get the instant on their stdin.
+        holding: The ones to wait for first (the controllers: connected, arm
+            held, :data:`GATE_MARKER` logged); the others were waited for
+            with :func:`_wait_ready`.
+
+    Returns:
+        The start instant [ns, wall clock], :data:`START_GATE_LEAD_S` ahead.
+
+    Raises:
+        RuntimeError: A process ended or did not get there in time.
+    """
+    for p in holding:
+        _wait_event(p, p.gated, "get ready for the start")
+    start_at_ns = time.time_ns() + int(START_GATE_LEAD_S * 1e9)
+    for p in processes:
+        stdin = p.proc.stdin
+        if stdin is None or stdin.closed:
+            continue
+        try:
+            stdin.write(f"{start_at_ns}\n")
+            stdin.close()
+        except OSError as exc:  # it ended meanwhile: its exit tells why
+            log.warning("%s did not take the start instant: %s", p.name, exc)
+    return start_at_ns
 
 
 class _FeedFreeze:
@@ -296,7 +365,7 @@ def emulator_command(
     scenario: str,
     q0: Sequence[float],
     summary: Path,
-    start_at_ns: int,
+    start_at_ns: int | str = FROM_STDIN,
 ) -> list[str]:
     """The ``python -m`` arguments of an emulator for one scenario of a run.
 
@@ -311,7 +380,8 @@ def emulator_command(
         scenario: Scenario name or file.
         q0: The scenario's initial joint positions [rad].
         summary: Where the emulator writes its JSON summary.
-        start_at_ns: The run's shared start instant [ns, wall clock].
+        start_at_ns: The run's shared start instant [ns, wall clock], or
+            ``"stdin"`` (the start gate, the default).
     """
     return [
         "robot_emulator",
@@ -359,14 +429,11 @@ def launch(
     summary: dict[str, Any] = {}
     freeze: _FeedFreeze | None = None
     try:
-        # The start instant must be known before the emulator and feed start.
-        start_at_ns = time.time_ns() + int(START_LEAD_S * 1e9)
         emulator_args = emulator_command(
             host=host,
             scenario=scenario_arg,
             q0=scenario.q0,
             summary=run_dir / "emulator_summary.json",
-            start_at_ns=start_at_ns,
         )
         if options.transport == "udp":
             emulator_args += ["--udp-port", "0"]
@@ -386,7 +453,7 @@ def launch(
                 "--listen",
                 feed_endpoint,
                 "--start-at-ns",
-                str(start_at_ns),
+                FROM_STDIN,
                 "--duration",
                 "0",
                 *options.feed_args,
@@ -440,7 +507,7 @@ def launch(
             "--feed-connect",
             feed_endpoint,
             "--start-at-ns",
-            str(start_at_ns),
+            FROM_STDIN,
             "--out",
             str(run_dir),
         ]
@@ -455,10 +522,9 @@ def launch(
             status,
         )
         processes.append(controller)
+        start_at_ns = open_gate(processes, [controller])
         if scenario.feed_freeze is not None:
             freeze = _FeedFreeze(feed.proc, start_at_ns, *scenario.feed_freeze)
-        if time.time_ns() > start_at_ns:
-            log.warning("processes were ready only after the scenario start")
         if while_running is not None:
             fixed = [
                 "--port",
@@ -474,7 +540,11 @@ def launch(
             emulator_restart = [*emulator.args, *fixed]
             while_running(
                 RunProcesses(
-                    processes, {"emulator": emulator_restart}, ports, feed_endpoint
+                    processes,
+                    {"emulator": emulator_restart},
+                    ports,
+                    feed_endpoint,
+                    start_at_ns,
                 )
             )
         code = controller.proc.wait()

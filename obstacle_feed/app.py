@@ -39,6 +39,7 @@ from obstacle_feed.errors import ConfigError
 from obstacle_feed.publisher import ScenePublisher
 from obstacle_feed.zenoh_config import build_zenoh_config, endpoints_of
 from protocol.process.signals import stop_on_signals
+from protocol.process.start_gate import StartGate
 from protocol.process.zenoh_settings import is_loopback_endpoint
 from protocol.wire.feed_description import FeedDescription, encode_description
 from protocol.wire.obstacles import Scene, encode_scene
@@ -168,6 +169,7 @@ def run(
     stop: threading.Event | None = None,
     on_ready: Callable[[ScenePublisher], None] | None = None,
     clock: Clock | None = None,
+    gate: StartGate | None = None,
 ) -> dict[str, Any]:
     """Publish the scenario until its duration is up or ``stop`` is set.
 
@@ -178,6 +180,10 @@ def run(
         stop: Set it to stop the feed (a test or an embedding launcher).
         on_ready: Called once the session is open and declared.
         clock: Clocks to use (tests).
+        gate: The run's start instant when it arrives later (``--start-at-ns
+            stdin``): until then the feed publishes scenario time 0 (the
+            obstacles' initial poses); a gate that closes without an instant
+            leaves the feed on its own start, as without ``start_at_ns``.
 
     Returns:
         The summary: scenes published, overruns, skipped slots, achieved rate
@@ -193,9 +199,20 @@ def run(
     rate_hz = config.rate_hz if config.rate_hz is not None else scenario.feed_rate_hz
     period_ns = round(_NS_PER_S / rate_hz)
     duration_s = resolve_duration_s(config, scenario)
-    start_at_ns = (
-        config.start_at_ns if config.start_at_ns is not None else clock.wall_ns()
-    )
+    own_start_ns = clock.wall_ns()
+    gate = gate if gate is not None else StartGate(config.start_at_ns)
+
+    def start_at(wall_ns: int) -> int:
+        """Scenario time 0 [ns]: the shared instant, else ``wall_ns`` (time 0).
+
+        ``wall_ns`` while the gate waits; the feed's own start without one.
+        """
+        shared = gate.start_at_ns
+        if shared is not None:
+            return shared
+        return wall_ns if gate.waiting else own_start_ns
+
+    start_at_ns = start_at(clock.wall_ns())
     zconfig = build_zenoh_config(config)
     listen = endpoints_of(zconfig, "listen")
     remote = [e for e in listen if not is_loopback_endpoint(e)]
@@ -213,7 +230,7 @@ def run(
             FeedDescription(
                 scenario=scenario.name,
                 rate_hz=rate_hz,
-                start_at_ns=start_at_ns,
+                start_at_ns=start_at(clock.wall_ns()),
                 duration_s=duration_s,
                 overruns=state.overruns,
                 scene=latest,
@@ -241,14 +258,15 @@ def run(
         )
         connect = endpoints_of(zconfig, "connect")
         log.info(
-            "scenario %s: %d obstacles, duration %g s, feed stops at t = %s; "
-            "start_at_ns %d (t = %.3f s now)%s",
+            "scenario %s: %d obstacles, duration %g s, feed stops at t = %s; %s%s",
             scenario.source_path or scenario.name,
             len(scenario.obstacles),
             scenario.duration_s,
             f"{duration_s:g} s" if duration_s > 0 else "never",
-            start_at_ns,
-            scenario_time_s(clock.wall_ns(), start_at_ns),
+            "start gate: time 0 until the start instant arrives on stdin"
+            if gate.waiting
+            else f"start_at_ns {start_at_ns} "
+            f"(t = {scenario_time_s(clock.wall_ns(), start_at_ns):.3f} s now)",
             f"; connecting to {', '.join(connect)}" if connect else "",
         )
         if on_ready is not None:
@@ -259,7 +277,8 @@ def run(
             _wait_until(ticker.deadline_ns, stop, clock, spin_ns)
             if stop.is_set():
                 break
-            scene = make_scene(scenario, seq, clock.wall_ns(), start_at_ns)
+            wall_ns = clock.wall_ns()
+            scene = make_scene(scenario, seq, wall_ns, start_at(wall_ns))
             t = scene.scenario_time_s
             if duration_s > 0 and t >= duration_s:
                 if seq == 0:

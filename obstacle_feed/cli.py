@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
+import threading
 from collections.abc import Sequence
 
 from obstacle_feed import app
@@ -11,6 +13,7 @@ from obstacle_feed.config import DEFAULT_LISTEN, load_config
 from obstacle_feed.errors import ConfigError, FeedError
 from protocol.process.config import add_config_arguments, configure_logging
 from protocol.process.realtime import enter_realtime
+from protocol.process.start_gate import StartGate, start_instant
 from protocol.wire.keys import DEFAULT_CELL
 from protocol.world.scenario_file import ScenarioError, list_scenarios
 
@@ -58,9 +61,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--start-at-ns",
-        type=int,
+        type=start_instant,
         metavar="N",
-        help="time.time_ns() of scenario time 0 (default: now)",
+        help="time.time_ns() of scenario time 0 (default: now); 'stdin': publish "
+        "time 0 until it arrives as one line on stdin (the launcher's gate)",
     )
     p.add_argument(
         "--duration",
@@ -97,6 +101,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _start_gate(value: int | str | None) -> StartGate:
+    """The ``--start-at-ns`` gate; ``stdin``: read on a daemon thread."""
+    gate = StartGate.from_argument(value)
+    if gate.waiting:
+        threading.Thread(
+            target=gate.read_from, args=(sys.stdin,), name="start-gate", daemon=True
+        ).start()
+    return gate
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the feed; returns the exit code (0 ok, 1 runtime error, 2 bad usage)."""
     parser = _parser()
@@ -105,7 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     flags = {
         "scenario": args.scenario,
         "rate_hz": args.rate,
-        "start_at_ns": args.start_at_ns,
+        "start_at_ns": args.start_at_ns if isinstance(args.start_at_ns, int) else None,
         "duration_s": args.duration,
         "cell": args.cell,
         "zenoh_config": args.zenoh_config,
@@ -117,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = load_config(args.config, overrides, sets=args.set)
         enter_realtime(config.rt_priority, log)
-        app.run(config)
+        app.run(config, gate=_start_gate(args.start_at_ns))
     except (ConfigError, ScenarioError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE

@@ -34,6 +34,7 @@ import zenoh
 from protocol.process.config import project_version, to_table
 from protocol.process.realtime import Scheduling, current_scheduling
 from protocol.process.signals import stop_on_signals
+from protocol.process.start_gate import StartGate
 from protocol.process.stats import summarize
 from protocol.wire.keys import scene_key
 from protocol.world.robots import get_description
@@ -163,19 +164,25 @@ def build_obstacle_source(
     return source, session
 
 
-def _anchor_start(config: EmulatorConfig, server: EmulatorServer) -> None:
-    """Put scenario time 0 on the first tick at or after ``start_at_ns``."""
+def _anchor_start(start_at_ns: int, server: EmulatorServer) -> None:
+    """Put scenario time 0 on the first tick at or after ``start_at_ns``.
+
+    Called once, when the instant is known: at launch, or from the start
+    gate's reader thread when it arrives on stdin (one int assignment that
+    the tick loop reads; until then scenario time stays 0 from the first
+    tick, the obstacles' initial poses).
+    """
     source = server.obstacle_source
-    if source is None or config.start_at_ns is None:
+    if source is None:
         return
     now = time.time_ns()
     source.start_tick = start_tick_for(
-        config.start_at_ns, now, server.period_ns, server.robot.tick_count + 1
+        start_at_ns, now, server.period_ns, server.robot.tick_count + 1
     )
     log.info(
         "scenario time 0 at tick %d (%+.3f s from now)",
         source.start_tick,
-        (config.start_at_ns - now) * 1e-9,
+        (start_at_ns - now) * 1e-9,
     )
 
 
@@ -263,11 +270,14 @@ def run(
     stop: threading.Event | None = None,
     on_ready: Callable[[EmulatorServer], None] | None = None,
     scheduling: Scheduling | None = None,
+    gate: StartGate | None = None,
 ) -> dict[str, Any]:
     """Serve until ``stop`` is set (or SIGINT/SIGTERM without one); return the summary.
 
     The summary's ``scheduling`` is the real-time request as the CLI made it
-    (``scheduling``), else the policy in force.
+    (``scheduling``), else the policy in force. ``gate`` holds the run's start
+    instant when it arrives later (``--start-at-ns stdin``); without one,
+    ``config.start_at_ns``.
 
     Raises:
         EmulatorError: a port is taken or cannot be bound.
@@ -307,7 +317,11 @@ def run(
         )
         if on_ready is not None:
             on_ready(server)
-        _anchor_start(config, server)
+        if gate is None:
+            gate = StartGate(config.start_at_ns)
+        if gate.waiting and server.obstacle_source is not None:
+            server.obstacle_source.start_tick = None  # time 0 until the start
+        gate.on_start(lambda start_at_ns: _anchor_start(start_at_ns, server))
         server.serve(stop.is_set)
     finally:
         server.close()
@@ -315,6 +329,8 @@ def run(
         signals.close()
     result = summary(server)
     result["version"] = project_version()
+    if gate is not None and gate.start_at_ns is not None:
+        config = replace(config, start_at_ns=gate.start_at_ns)
     result["config"] = {TABLE: to_table(config)}
     result["scheduling"] = scheduling.as_dict()
     log.info("summary: %s", json.dumps(result, sort_keys=True))

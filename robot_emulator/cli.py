@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -13,6 +15,7 @@ from protocol.process.config import (
     configure_logging,
 )
 from protocol.process.realtime import enter_realtime
+from protocol.process.start_gate import StartGate, start_instant
 from robot_emulator import app
 from robot_emulator.config import PROGRAMS, load_config, parse_version
 from robot_emulator.errors import EmulatorError
@@ -75,9 +78,10 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--start-at-ns",
-        type=int,
+        type=start_instant,
         metavar="NS",
-        help="scenario start instant, time.time_ns() epoch (shared by the run)",
+        help="scenario start instant, time.time_ns() epoch (shared by the run); "
+        "'stdin': read it as one line on stdin once ready (the launcher's gate)",
     )
     p.add_argument(
         "--feed-connect",
@@ -110,6 +114,16 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+def _start_gate(value: int | str | None) -> StartGate:
+    """The ``--start-at-ns`` gate; ``stdin``: read on a daemon thread."""
+    gate = StartGate.from_argument(value)
+    if gate.waiting:
+        threading.Thread(
+            target=gate.read_from, args=(sys.stdin,), name="start-gate", daemon=True
+        ).start()
+    return gate
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the emulator; returns the process exit code (0 ok, 1 error, 2 usage)."""
     parser = _parser()
@@ -134,7 +148,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides["allow_remote"] = True
     if args.summary:
         overrides["summary_path"] = args.summary
-    for key in ("robot", "scenario", "start_at_ns", "cell"):
+    if isinstance(args.start_at_ns, int):
+        overrides["start_at_ns"] = args.start_at_ns
+    for key in ("robot", "scenario", "cell"):
         if getattr(args, key) is not None:
             overrides[key] = getattr(args, key)
     if args.feed_connect:
@@ -151,7 +167,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     try:
-        app.run(config, scheduling=enter_realtime(config.rt_priority, log))
+        app.run(
+            config,
+            scheduling=enter_realtime(config.rt_priority, log),
+            gate=_start_gate(args.start_at_ns),
+        )
     except (EmulatorError, ConfigError) as exc:
         log.error("%s", exc)
         return 1

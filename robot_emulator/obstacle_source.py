@@ -75,8 +75,9 @@ class ObstacleSource(Protocol):
 
     kind: str
     """``"scenario"`` or ``"feed"`` (the summary's ``clearance_source``)."""
-    start_tick: int
-    """The tick at which scenario time is 0."""
+    start_tick: int | None
+    """The tick at which scenario time is 0; None: not known yet (the start
+    gate is waiting), scenario time stays 0."""
 
     def poll(self, tick: int) -> Sequence[Obstacle]:
         """The obstacles true at control cycle ``tick`` (never blocks)."""
@@ -129,7 +130,9 @@ class ScenarioSource:
 
     kind = "scenario"
 
-    def __init__(self, scenario: ScenarioLike, start_tick: int, dt: float) -> None:
+    def __init__(
+        self, scenario: ScenarioLike, start_tick: int | None, dt: float
+    ) -> None:
         self.scenario = scenario
         self.start_tick = start_tick
         self.dt = dt
@@ -139,8 +142,12 @@ class ScenarioSource:
         self._log_every = max(1, round(1.0 / dt))
 
     def time_s(self, tick: int) -> float:
-        """``(tick - start_tick) * dt`` [s]; negative before the start."""
-        return (tick - self.start_tick) * self.dt
+        """``(tick - start_tick) * dt`` [s]: negative before the start.
+
+        0 while the start is not known.
+        """
+        start = self.start_tick
+        return 0.0 if start is None else (tick - start) * self.dt
 
     def poll(self, tick: int) -> Sequence[Obstacle]:
         """``scenario.obstacles_at(t)`` for this tick.
@@ -225,7 +232,7 @@ class FeedSource:
         session: zenoh.Session,
         key: str,
         *,
-        start_tick: int = 1,
+        start_tick: int | None = 1,
         dt: float = 0.002,
         wall_clock: Callable[[], int] = time.time_ns,
         monotonic: Callable[[], int] = time.monotonic_ns,
@@ -246,8 +253,9 @@ class FeedSource:
         self._closed = False
 
     def time_s(self, tick: int) -> float:
-        """``(tick - start_tick) * dt`` [s]."""
-        return (tick - self.start_tick) * self.dt
+        """``(tick - start_tick) * dt`` [s] (0 while the start is not known)."""
+        start = self.start_tick
+        return 0.0 if start is None else (tick - start) * self.dt
 
     def poll(self, tick: int) -> Sequence[Obstacle]:
         """Take the newest scene if one arrived; the obstacles in force.

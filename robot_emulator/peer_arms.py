@@ -160,12 +160,12 @@ class PeerArmsSource:
 
     # ------------------------------------------------------------ source API
     @property
-    def start_tick(self) -> int:
-        """The tick at which scenario time is 0 (the inner source's)."""
+    def start_tick(self) -> int | None:
+        """The tick at which scenario time is 0 (the inner source's); None: not yet."""
         return self.inner.start_tick if self.inner is not None else self._start_tick
 
     @start_tick.setter
-    def start_tick(self, tick: int) -> None:
+    def start_tick(self, tick: int | None) -> None:
         self._start_tick = tick
         if self.inner is not None:
             self.inner.start_tick = tick
@@ -174,7 +174,8 @@ class PeerArmsSource:
         """Scenario time of ``tick`` [s] (the inner source's clock)."""
         if self.inner is not None:
             return self.inner.time_s(tick)
-        return (tick - self._start_tick) * self.dt
+        start = self._start_tick
+        return 0.0 if start is None else (tick - start) * self.dt
 
     def poll(self, tick: int) -> Sequence[Obstacle]:
         """Publish this arm's truth, take the peers', and return every obstacle.

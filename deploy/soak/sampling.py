@@ -205,7 +205,10 @@ class Sampler:
     def __call__(self, procs: RunProcesses) -> None:
         """Sample ``procs`` (and :attr:`extra`) until the controller has exited."""
         controller = procs["controller"]
-        self.start_at_ns = _start_at_ns(controller)
+        # The launcher's gate gave the instant; a bare dict of processes
+        # (a test, another driver) has it on the controller's command line.
+        given = getattr(procs, "start_at_ns", None)
+        self.start_at_ns = given if isinstance(given, int) else _start_at_ns(controller)
         # One paired reading of both clocks: cycles are on the monotonic one.
         m0 = time.monotonic_ns()
         wall = time.time_ns()

@@ -29,7 +29,7 @@ log = logging.getLogger(__name__)
 UR5E = get_description("ur5e")
 DT = 0.002
 STALE_AFTER_S = 0.1  # the controller's default
-FAULT_AT_S = 5.0  # after launch: 4 s start margin plus ~1 s into case 2
+FAULT_AT_S = 3.0  # scenario time of each fault [s]: mid-path in case 2
 
 
 def _run(
@@ -70,7 +70,7 @@ def test_emulator_restart_controller_reconnects_and_resumes(tmp_path: Path) -> N
     restarted: dict[str, float] = {}
 
     def restart(procs: RunProcesses) -> None:
-        time.sleep(FAULT_AT_S)
+        procs.wait_until(FAULT_AT_S)
         restarted["killed"] = time.time()
         procs.restart("emulator", downtime_s=0.5)
         restarted["ready"] = time.time()
@@ -100,7 +100,7 @@ def test_feed_killed_and_restarted_avoidance_resumes(tmp_path: Path) -> None:
     marks: dict[str, float] = {}
 
     def kill_and_restart(procs: RunProcesses) -> None:
-        time.sleep(FAULT_AT_S)
+        procs.wait_until(FAULT_AT_S)
         marks["killed"] = time.time()
         procs.restart("feed", downtime_s=1.0)
         marks["back"] = time.time()
@@ -136,7 +136,7 @@ def test_feed_frozen_then_thawed_avoidance_resumes(tmp_path: Path, safety: str) 
     marks: dict[str, float] = {}
 
     def freeze(procs: RunProcesses) -> None:
-        time.sleep(FAULT_AT_S)
+        procs.wait_until(FAULT_AT_S)
         feed = procs["feed"]
         marks["stopped"] = time.time()
         feed.send_signal(signal.SIGSTOP)
@@ -176,7 +176,7 @@ def test_second_client_gets_in_use_and_the_owner_is_unaffected(
     replies: list[ControlPackageSetupInputsReply] = []
 
     def intrude(procs: RunProcesses) -> None:
-        time.sleep(FAULT_AT_S)
+        procs.wait_until(FAULT_AT_S)
         with RtdeTestClient("127.0.0.1", procs.ports["rtde"]) as client:
             client.handshake()
             replies.append(client.setup_inputs(cc.COMMAND_INPUTS))

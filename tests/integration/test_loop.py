@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import signal
-import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from deploy.launcher import RunOptions, launch
+from deploy.launcher import RunOptions, RunProcesses, launch
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -56,8 +55,8 @@ def test_udp_transport_runs_the_same_loop(tmp_path: Path) -> None:
 
 
 def test_killing_the_feed_triggers_the_stale_policy(tmp_path: Path) -> None:
-    def kill_feed(procs: dict[str, subprocess.Popen[str]]) -> None:
-        time.sleep(5.0)  # start-up margin plus ~1 s into the scenario
+    def kill_feed(procs: RunProcesses) -> None:
+        procs.wait_until(3.0)  # mid-path
         procs["feed"].send_signal(signal.SIGKILL)
 
     # case 2's obstacle is static, so an arm at rest is safe. (In case 3 the
@@ -75,8 +74,8 @@ def test_killing_the_feed_triggers_the_stale_policy(tmp_path: Path) -> None:
 
 
 def test_controller_killed_arm_stops_through_the_watchdog(tmp_path: Path) -> None:
-    def kill_controller(procs: dict[str, subprocess.Popen[str]]) -> None:
-        time.sleep(6.0)  # mid-path in case 2
+    def kill_controller(procs: RunProcesses) -> None:
+        procs.wait_until(4.0)  # mid-path in case 2
         procs["controller"].send_signal(signal.SIGKILL)
         time.sleep(1.0)  # let the watchdog decelerate before the emulator stops
 
