@@ -52,6 +52,9 @@ $(RUN_STAMP): requirements/bootstrap.lock requirements/runtime.lock pyproject.to
 	$(LOCK_INSTALL) -r requirements/runtime.lock
 	$(UV) pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation -e .
 	$(PIP) check
+	# Compile the controller's kernels once here (numba caches them beside the
+	# source), not in the first controller that starts.
+	$(BIN)/python -m controller.kernels
 	touch $(RUN_STAMP)
 
 $(DEV_STAMP): requirements/dev.lock $(RUN_STAMP)

@@ -22,3 +22,6 @@ Matrix: TypeAlias = npt.NDArray[np.float64]
 
 IndexArray: TypeAlias = npt.NDArray[np.intp]
 """A 1-D integer array of indices, e.g. the capsule of every distance pair."""
+
+BoolArray: TypeAlias = npt.NDArray[np.bool_]
+"""A 1-D boolean array, e.g. which pairs set the speed cap."""

@@ -84,7 +84,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from controller.arrays import IndexArray, Matrix, Vector
+from controller.arrays import BoolArray, IndexArray, Matrix, Vector
 from controller.errors import ControllerError
 from controller.model import CapsuleSegments, RobotModel
 from protocol.wire.obstacles import Obstacle, Shape
@@ -115,6 +115,7 @@ _BOX_CACHE_SIZE: Final = 256
 _SHAPE_CODE: Final = {Shape.SPHERE: 0.0, Shape.CAPSULE: 1.0, Shape.BOX: 2.0}
 """Shape of each obstacle as a number in the per-obstacle table (sphere: 0)."""
 _NO_ROWS: Final = np.zeros(0, dtype=np.intp)
+_NO_EXPLICIT: Final = (np.zeros(0, dtype=np.bool_), np.zeros((0, 3)))
 _TABLE_COLUMNS: Final = 11
 """Columns of the per-obstacle rows (see ``SceneBuilder._table``)."""
 
@@ -266,6 +267,7 @@ def _closest_parameters(
     f: Matrix,
     *,
     inv_a: Matrix | None = None,
+    inv_e: Matrix | None = None,
 ) -> tuple[Matrix, Matrix]:
     """Ericson's clamped segment-segment parameters from the dot products.
 
@@ -281,12 +283,13 @@ def _closest_parameters(
     denominator just picks an end for ``s0``, which Ericson allows. A point
     segment has a zero ``a`` (or ``e``), whose inverse is taken as 0: the
     same three lines then give ``s = 0`` (or ``t = 0``) and the projection of
-    the point onto the other segment. ``inv_a`` may be passed precomputed
-    (the links' constant ``1 / |d_l|^2``).
+    the point onto the other segment. ``inv_a`` and ``inv_e`` may be passed
+    precomputed (the links' constant ``1 / |d_l|^2``).
     """
     if inv_a is None:
         inv_a = np.where(a < _TINY_LENGTH2, 0.0, 1.0 / np.maximum(a, _TINY_LENGTH2))
-    inv_e = np.where(e < _TINY_LENGTH2, 0.0, 1.0 / np.maximum(e, _TINY_LENGTH2))
+    if inv_e is None:
+        inv_e = np.where(e < _TINY_LENGTH2, 0.0, 1.0 / np.maximum(e, _TINY_LENGTH2))
     denom = np.maximum(a * e - b * b, _TINY_DENOMINATOR)
     s0 = _clamp01((b * f - c * e) / denom)
     t = _clamp01((b * s0 + f) * inv_e)
@@ -455,6 +458,33 @@ class DistanceScene(Sequence[DistancePair]):
         if self._segments is None:
             self._segments = self.model.capsule_segments()
         return self._segments
+
+    @property
+    def reference_points(self) -> Matrix:
+        """Obstacle reference points ``q0`` [m], shape (N, 3) (do not modify)."""
+        return self._q0
+
+    @property
+    def reference_axes(self) -> Matrix:
+        """Obstacle reference axes ``d2`` [m], shape (N, 3), zero for points."""
+        return self._d2
+
+    def explicit_normals(self) -> tuple[BoolArray, Matrix]:
+        """Pairs whose normal is not the swept-sphere one (boxes), as arrays.
+
+        Returns:
+            ``(mask, normals)`` of shapes (P,) and (P, 3), or (0,) and (0, 3)
+            when the scene has none.
+        """
+        if not self._explicit:
+            return _NO_EXPLICIT
+        size = self.d.shape[0]
+        mask = np.zeros(size, dtype=np.bool_)
+        normals = np.zeros((size, 3))
+        for i, (normal, _witness) in self._explicit.items():
+            mask[i] = True
+            normals[i] = normal
+        return mask, normals
 
     @property
     def capsule_index(self) -> IndexArray:

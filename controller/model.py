@@ -95,6 +95,7 @@ class CapsuleSegments(NamedTuple):
             give ``|P - p0|^2`` (one matrix product for all pairs).
         radius: Radii [m], shape (m,).
         link: DH frame index of each capsule (= pinocchio joint id), shape (m,).
+        ends: ``[p0; p1]`` [m], shape (2m, 3) (``p0`` and ``p1`` are its views).
     """
 
     p0: Matrix
@@ -107,6 +108,7 @@ class CapsuleSegments(NamedTuple):
     point_matrix: Matrix
     radius: Vector
     link: IndexArray
+    ends: Matrix
 
     @classmethod
     def build(
@@ -156,6 +158,7 @@ class CapsuleSegments(NamedTuple):
             point_matrix=matrix,
             radius=radius,
             link=link,
+            ends=ends,
         )
 
 
@@ -193,6 +196,28 @@ def _tcp_offset_se3(tcp_offset: npt.ArrayLike | None) -> pin.SE3:
         msg = f"tcp_offset must be a finite pose of shape (6,), got {offset!r}"
         raise ValueError(msg)
     return pin.SE3(pin.exp3(offset[3:]), offset[:3])
+
+
+def _point_rate_map() -> Matrix:
+    r"""``M`` (12, 6) with ``[u, vec(u p^T)] @ M @ J = u . J_P`` (see below).
+
+    With pinocchio's world Jacobian ``J = [J_v; J_w]`` (``v_O`` at the base
+    origin) a point ``P`` moves as ``v_O + omega x P``, so for a unit vector
+    ``u``: ``u . (omega x P) = sum_abc u_a P_b eps_acb omega_c``, linear in the
+    nine products ``u_a P_b``. ``M = [[I_3, 0], [0, T]]`` with ``T[3a + b, c]
+    = eps_acb`` (the Levi-Civita symbol).
+    """
+    eps = np.zeros((3, 3, 3))
+    for a, b, c in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        eps[a, b, c] = 1.0
+        eps[a, c, b] = -1.0
+    out = np.zeros((12, 6))
+    out[:3, :3] = np.eye(3)
+    out[3:, 3:] = eps.transpose(0, 2, 1).reshape(9, 3)
+    return out
+
+
+_POINT_RATE_MAP: Final = _point_rate_map()
 
 
 class RobotModel:
@@ -250,7 +275,7 @@ class RobotModel:
         self._ends_block_t = np.ascontiguousarray(self._ends_block.T)
         # Capsules are rigid: their squared lengths are constants.
         axes = np.array([c.p1 for c in capsules]) - np.array([c.p0 for c in capsules])
-        self._capsule_l2 = np.einsum("kc,kc->k", axes, axes)
+        self._capsule_l2: Vector = np.einsum("kc,kc->k", axes, axes)
         point = self._capsule_l2 < _MIN_AXIS_LENGTH * _MIN_AXIS_LENGTH
         self._capsule_inv_l2 = np.where(
             point, 0.0, 1.0 / np.where(point, 1.0, self._capsule_l2)
@@ -269,6 +294,13 @@ class RobotModel:
         self._r_tcp: Matrix = np.full((3, 3), np.nan)
         self._segments: CapsuleSegments | None = None
         self._segments_generation = -1
+        self._rate_basis: Matrix = np.zeros((12, self._n))
+        self._rate_basis_generation = -1
+        self.link_masks: Matrix = (
+            np.arange(self._n)[None, :] < np.arange(self._n + 1)[:, None]
+        ).astype(np.float64)
+        """Row ``k`` (``0..n``): 1 for the joints that move DH frame ``k``
+        (``j < k``), else 0; shape (n + 1, n)."""
 
     # ------------------------------------------------------------ building
     @classmethod
@@ -401,6 +433,16 @@ class RobotModel:
         """Capsule radii [m], shape (m,) (a copy)."""
         return self._capsule_radius.copy()
 
+    @property
+    def capsule_l2(self) -> Vector:
+        """Squared capsule axis lengths ``|d_l|^2`` [m^2], shape (m,) (a copy)."""
+        return self._capsule_l2.copy()
+
+    @property
+    def capsule_inv_l2(self) -> Vector:
+        """``1 / |d_l|^2``, 0 for a sphere [1/m^2], shape (m,) (a copy)."""
+        return self._capsule_inv_l2.copy()
+
     # ------------------------------------------------------------ per cycle
     def update(self, q: npt.ArrayLike) -> None:
         """Run the kinematics for joint positions ``q``: one FK pass per cycle.
@@ -512,6 +554,22 @@ class RobotModel:
         # v_P = v_O + omega x P = v_O - [P]x omega, for the joints up to k.
         out[:, :k] = jac[:3, :k] - skew @ jac[3:, :k]
         return out
+
+    def point_rate_basis(self) -> Matrix:
+        r"""``B = M J`` (12, n): ``[u, vec(u P^T)] @ B`` is ``u . J_P`` of a point.
+
+        For a point ``P`` (base frame) on DH frame ``k`` and a direction
+        ``u``, the row ``x = [u_x, u_y, u_z, u_x P_x, u_x P_y, ..., u_z P_z]``
+        gives ``x @ B * link_masks[k] = u^T J_0p`` (:meth:`point_jacobian`),
+        the rate of the distance along ``u`` [m/rad]: one matrix product for
+        many points (``controller.self_collision.distance_gradient_rows``).
+        Computed on the first call after an :meth:`update` and cached; do not
+        modify.
+        """
+        if self._rate_basis_generation != self.generation:
+            np.matmul(_POINT_RATE_MAP, self.data.J, out=self._rate_basis)
+            self._rate_basis_generation = self.generation
+        return self._rate_basis
 
     def capsule_segments(self) -> CapsuleSegments:
         """The capsules placed in the base frame at the current ``q``.

@@ -55,12 +55,9 @@ from controller.arrays import Vector
 from controller.command_guard import CommandGuard, GuardVerdict
 from controller.loop import ControlStep
 from controller.safety import (
-    PairRows,
     SafetyLayer,
     SafetyResult,
-    rows_from_scene,
-    rows_from_self,
-    stack,
+    layer_rows,
 )
 from controller.self_collision import SelfCollision
 from controller.strategies.base import StepResult, TaskReference
@@ -388,6 +385,8 @@ class CyclePolicy:
         """How far the nearest self pair is known to be outside the influence
         distance [m], shrunk every cycle by what the arm's motion may take off
         it; the self pairs are measured again when it runs out."""
+        self._self_shrink_m = 0.0
+        """This cycle's shrink of that slack [m]."""
         n = step.model.n
         self._zero = np.zeros(n)
         self.stale_cycles = 0
@@ -419,8 +418,15 @@ class CyclePolicy:
         """
         self.guard.reset(qd_measured)
 
-    def _self_rows(self, d_influence: float, dt: float) -> PairRows | None:
-        """The self rows, or None when no self pair can be within ``d_influence``."""
+    def _self_pairs_due(self, d_influence: float, dt: float) -> SelfCollision | None:
+        """The self pairs if one may be within ``d_influence`` this cycle, else None.
+
+        After each measurement the least self distance's slack beyond
+        ``d_influence`` is kept, and every cycle shrinks it by the most any
+        two points of the arm can approach in one period (twice the reach
+        times the sum of this cycle's largest joint speeds): while slack is
+        left, no self pair can be in range and none is measured.
+        """
         model = self.step.model
         if self._self is None:
             self._self = SelfCollision.for_model(model, q_start=model.q)
@@ -429,13 +435,17 @@ class CyclePolicy:
         # This cycle's command differs from the last by at most qdd_max dt.
         speed = self.guard.previous
         reach = self.params.arm_reach_m
-        shrink = 2.0 * reach * float(np.sum(np.abs(speed) + self.guard.dqd_max)) * dt
-        self._self_slack_m -= shrink
+        self._self_shrink_m = (
+            2.0 * reach * float(np.sum(np.abs(speed) + self.guard.dqd_max)) * dt
+        )
+        self._self_slack_m -= self._self_shrink_m
         if self._self_slack_m > 0.0:
             return None
-        scene = self._self.scene()
-        self._self_slack_m = float(scene.d.min()) - d_influence - shrink
-        return rows_from_self(scene, d_influence)
+        return self._self
+
+    def _measured_self(self, d_self: float, d_influence: float) -> None:
+        """Keep the slack of the least self distance ``d_self`` just measured."""
+        self._self_slack_m = d_self - d_influence - self._self_shrink_m
 
     def cycle(
         self,
@@ -507,13 +517,17 @@ class CyclePolicy:
             scene = self.step.last_scene
             assert scene is not None  # compute() just set it
             d_i = layer.d_influence
-            rows = rows_from_scene(scene, d_i)
-            if stale and age_s is not None and age_s < p.stale_horizon_s:
-                # The inflated surfaces approach at the inflation's rate.
-                rows = rows._replace(drift=rows.drift - p.stale_speed_bound)
-            own = self._self_rows(d_i, dt)
+            # While stale, the inflated surfaces approach at the inflation's rate.
+            inflating = stale and age_s is not None and age_s < p.stale_horizon_s
+            own = self._self_pairs_due(d_i, dt)
+            rows, d_self = layer_rows(
+                scene,
+                d_i,
+                own,
+                drift_offset=-p.stale_speed_bound if inflating else 0.0,
+            )
             if own is not None:
-                rows = stack(rows, own)
+                self._measured_self(d_self, d_i)
             previous = self.guard.previous
             hold = stale or self.blocked.blocked
             safe = layer.filter(q, self._zero if hold else desired, previous, rows)

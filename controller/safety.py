@@ -158,13 +158,10 @@ import numpy as np
 import numpy.typing as npt
 import quadprog
 
-from controller.arrays import IndexArray, Matrix, Vector
+from controller import kernels
+from controller.arrays import BoolArray, IndexArray, Matrix, Vector
 from controller.geometry import DistanceScene, StaleSceneError
-from controller.self_collision import (
-    SelfDistanceScene,
-    distance_gradient_rows,
-    self_obstacle_id,
-)
+from controller.self_collision import SelfCollision, SelfDistanceScene
 from protocol.process.config import ConfigError
 
 __all__ = [
@@ -186,8 +183,6 @@ _ACTIVE_TOL: Final = 1e-9
 """A damper row within this of its bound [m/s or rad/s] counts as active."""
 _CHECK_TOL: Final = 1e-9
 """A hard-QP solution violating a damper by more than this is not trusted."""
-
-BoolArray = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True, slots=True)
@@ -309,11 +304,10 @@ class PairRows(NamedTuple):
 def rows_from_scene(scene: DistanceScene, d_influence: float) -> PairRows:
     """The robot-obstacle pairs closer than ``d_influence``, as rows.
 
-    Selects on the scene's distances first and builds gradients for those
-    pairs only (:func:`~controller.self_collision.distance_gradient_rows`:
-    ``normal . J_p`` without a 3 x n Jacobian per pair). When no pair is that
-    close, the closest pair of the scene is the one row: it sets the speed
-    cap (which reaches beyond ``d_i``) and carries no damper.
+    For each such pair ``d``, the gradient ``normal^T J_p`` and the drift
+    ``-normal^T v_obstacle``. When no pair is that close, the closest pair of
+    the scene is the one row: it sets the speed cap (which reaches beyond
+    ``d_i``) and carries no damper. :func:`layer_rows` without self pairs.
 
     Args:
         scene: The obstacle scene at the model's current ``q``.
@@ -327,28 +321,76 @@ def rows_from_scene(scene: DistanceScene, d_influence: float) -> PairRows:
     Raises:
         StaleSceneError: If the model moved on since the scene was computed.
     """
+    return layer_rows(scene, d_influence)[0]
+
+
+def layer_rows(
+    scene: DistanceScene,
+    d_influence: float,
+    own: SelfCollision | None = None,
+    *,
+    drift_offset: float = 0.0,
+) -> tuple[PairRows, float]:
+    """The layer's rows of one cycle: obstacle pairs, then self pairs.
+
+    Obstacle pairs as :func:`rows_from_scene` says; self pairs (``own``) as
+    :func:`rows_from_self` on ``own.scene()``; each in one compiled pass
+    (:mod:`controller.kernels`, the same numbers to rounding), written into
+    one set of arrays so that nothing is stacked afterwards.
+
+    Args:
+        scene: The obstacle scene at the model's current ``q``.
+        d_influence: Pairs with ``d < d_influence`` [m] are kept.
+        own: The arm's self pairs, measured at the same ``q`` (None: none).
+        drift_offset: Added to every obstacle row's drift [m/s]: ``-bound``
+            while the data is stale (the inflated surfaces approach).
+
+    Returns:
+        The rows, and the least self-pair distance [m] (``inf`` without
+        ``own`` or without pairs).
+
+    Raises:
+        StaleSceneError: If the model moved on since the scene was computed.
+    """
     model = scene.model
-    d = scene.d
-    if not d.size:
-        return PairRows.empty(model.n)
-    index = np.flatnonzero(d < d_influence)
-    if not index.size:
-        index = np.array([int(d.argmin())], dtype=np.intp)
     if model.generation != scene.generation:
         raise StaleSceneError(scene.generation, model.generation)
-    p_robot, normal = scene.points_and_normals(index)
-    j, k = np.divmod(index, len(model.capsule_names))
-    gradient = distance_gradient_rows(model, scene.segments.link[k], p_robot, normal)
-    drift = (normal * scene.obstacle_velocity[j]).sum(axis=1)
-    np.negative(drift, out=drift)
-    return PairRows(
-        d=d[index],
-        gradient=gradient,
-        drift=drift,
-        obstacle=scene.obstacle_ids[j],
-        capsule=k,
-        capped=np.ones(index.size, dtype=np.bool_),
-    )
+    pairs = own.constants if own is not None else None
+    size = scene.d.size + (pairs.a.size if pairs is not None else 0)
+    if not size:
+        return PairRows.empty(model.n), math.inf
+    d = np.empty(size)
+    gradient = np.empty((size, model.n))
+    drift = np.empty(size)
+    obstacle = np.empty(size, dtype=np.intp)
+    capsule = np.empty(size, dtype=np.intp)
+    capped = np.empty(size, dtype=np.bool_)
+    basis = model.point_rate_basis()
+    count = 0
+    if scene.d.size:
+        seg = scene.segments
+        explicit, normals = scene.explicit_normals()
+        count = kernels.obstacle_rows(
+            scene.d, scene.x, scene.t, scene.reference_points, scene.reference_axes,
+            seg.p0, seg.d_l, seg.link, scene.obstacle_velocity, scene.obstacle_ids,
+            basis, d_influence, explicit.size > 0, explicit, normals, drift_offset,
+            d, gradient, drift, obstacle, capsule, capped,
+        )  # fmt: skip
+    d_self = math.inf
+    if pairs is not None and pairs.a.size:
+        ends = model.capsule_segments().ends
+        written, d_self = kernels.self_pairs(
+            ends, pairs.a, pairs.b, pairs.link_a, pairs.link_b, pairs.l2_a,
+            pairs.l2_b, pairs.inv_l2_a, pairs.inv_l2_b, pairs.radius_sum,
+            pairs.partner_ids, basis, d_influence, d[count:], gradient[count:],
+            drift[count:], obstacle[count:], capsule[count:], capped[count:],
+        )  # fmt: skip
+        count += written
+    rows = PairRows(
+        d[:count], gradient[:count], drift[:count], obstacle[:count],
+        capsule[:count], capped[:count],
+    )  # fmt: skip
+    return rows, d_self
 
 
 def rows_from_self(scene: SelfDistanceScene, d_influence: float) -> PairRows:
@@ -369,15 +411,12 @@ def rows_from_self(scene: SelfDistanceScene, d_influence: float) -> PairRows:
     index = np.flatnonzero(scene.d < d_influence)
     if not index.size:
         return PairRows.empty(scene.model.n)
-    b = scene.b[index]
     return PairRows(
         d=scene.d[index],
         gradient=scene.gradient_rows(index),
         drift=np.zeros(index.size),
-        obstacle=np.array(
-            [self_obstacle_id(int(i)) for i in b.tolist()], dtype=np.intp
-        ),
-        capsule=np.asarray(scene.a[index], dtype=np.intp),
+        obstacle=scene.partner_ids[index],
+        capsule=scene.a[index],
         capped=np.zeros(index.size, dtype=np.bool_),
     )
 
@@ -646,33 +685,27 @@ class SafetyLayer:
         ):
             msg = f"q, qd_desired, qd_previous must be ({n},), rows (P, {n})"
             raise ValueError(msg)
-        # Non-finite values fail every test of the fast path (and q the joint
-        # test in _problem), so they are refused on the way to the solver.
-        d_min, cap = math.inf, self._cap_top
-        if rows.d.size:
-            d_min = float(rows.d.min())
-            capped = rows.capped
-            if capped.all():
-                cap = self.speed_cap(d_min)
-            elif capped.any():
-                cap = self.speed_cap(float(rows.d[capped].min()))
-        if cap < self._cap_top:
+        # 1. Fast path, compiled: the cap, the guard's exact tests and every
+        # damper of _problem, tested without building the rows. Non-finite
+        # values fail every test (and q the joint test in _problem), so they
+        # are refused on the way to the solver.
+        p = self.params
+        ok, active, cap, d_min = kernels.fast_check(
+            q_now, desired, previous, rows.d, rows.gradient, rows.drift,
+            rows.capped, self.qd_max, self._dqd, self.d_influence, self._q_mid,
+            self._q_free, self.q_min, self.q_max, self.joint_influence,
+            self._joint_gain, self._gain, self._gain_d_safe, p.joint_margin,
+            p.cap_distance, _ACTIVE_TOL, self._cap_top, self._cap_floor,
+            self._cap_slope, p.d_safe,
+        )  # fmt: skip
+        capped = cap < self._cap_top
+        if capped:
             self.capped_cycles += 1
-            v = np.minimum(self.qd_max, cap)
-        else:
-            v = self.qd_max
+        if ok:
+            self._was_infeasible = False
+            return SafetyResult(desired.copy(), False, False, 0.0, active, cap, d_min)
+        v = np.minimum(self.qd_max, cap) if capped else self.qd_max
         a_mat, b = problem = self._problem(q_now, rows)
-        # 1. Fast path: the guard's exact tests and every damper.
-        if bool((np.abs(desired) <= v).all()) and (
-            float((np.abs(desired - previous) / self._dqd).max()) <= 1.0
-        ):
-            margin = a_mat @ desired - b
-            if not b.size or float(margin.min()) >= 0.0:
-                self._was_infeasible = False
-                active = int(np.count_nonzero(margin <= _ACTIVE_TOL))
-                return SafetyResult(
-                    desired.copy(), False, False, 0.0, active, cap, d_min
-                )
         if not (np.isfinite(desired).all() and np.isfinite(previous).all()):
             msg = "qd_desired and qd_previous must be finite"
             raise ValueError(msg)

@@ -136,6 +136,7 @@ from protocol.world.robots import RobotDescription
 
 __all__ = [
     "SELF_OBSTACLE_ID_BASE",
+    "PairConstants",
     "PairReport",
     "SelectionSettings",
     "SelfCollision",
@@ -284,10 +285,12 @@ def distance_gradient_rows(
     Row ``i`` is the gradient of pair ``i``'s distance: ``d_dot = row . q_dot``
     (without obstacle motion). With pinocchio's world Jacobian ``[J_v;
     J_w]`` (``v_O`` at the base origin), a point ``P`` on link ``k`` moves as
-    ``J_v[:, j] + J_w[:, j] x P`` for joints ``j < k``, so
-    ``u . J_P[:, j] = u . J_v[:, j] + (P x u) . J_w[:, j]``: two products for
-    all pairs, no 3 x n point Jacobian (the same numbers as
-    :meth:`RobotModel.point_jacobian`).
+    ``J_v[:, j] + J_w[:, j] x P`` for joints ``j < k``, so ``u . J_P[:, j] =
+    u . J_v[:, j] + u . (J_w[:, j] x P)``, linear in ``u`` and in the nine
+    products ``u_a P_b``: one product of the (P, 12) rows ``[u, vec(u P^T)]``
+    with :meth:`RobotModel.point_rate_basis` for all pairs (both sides of a
+    self pair in the same product), no 3 x n point Jacobian per pair (the
+    same numbers as :meth:`RobotModel.point_jacobian`, to rounding).
 
     Args:
         model: The model, updated to the current ``q``.
@@ -301,28 +304,25 @@ def distance_gradient_rows(
     Returns:
         The rows [m/rad], shape (P, n).
     """
-    jac = model.data.J
-    columns = np.arange(model.n)
-    rows = _rows(jac, p_a, normal)
-    rows *= columns[None, :] < np.asarray(link_a)[:, None]
-    if link_b is not None and p_b is not None:
-        other = _rows(jac, p_b, normal)
-        other *= columns[None, :] < np.asarray(link_b)[:, None]
-        rows -= other
-    return rows
+    basis = model.point_rate_basis()
+    if link_b is None or p_b is None:
+        rows: Matrix = _features(normal, p_a) @ basis
+        rows *= model.link_masks[link_a]
+        return rows
+    count = p_a.shape[0]
+    both: Matrix = (
+        _features(np.concatenate((normal, normal)), np.concatenate((p_a, p_b))) @ basis
+    )
+    both *= model.link_masks[np.concatenate((link_a, link_b))]
+    out: Matrix = both[:count] - both[count:]
+    return out
 
 
-def _rows(jac: Matrix, p: Matrix, u: Matrix) -> Matrix:
-    """``u . J_v[:, j] + (p x u) . J_w[:, j]`` for every row of ``p``, ``u``."""
-    # The cross product by components: np.cross costs ~25 us per call.
-    px, py, pz = p[:, 0], p[:, 1], p[:, 2]
-    ux, uy, uz = u[:, 0], u[:, 1], u[:, 2]
-    w = np.empty((p.shape[0], 6))
-    w[:, :3] = u
-    w[:, 3] = py * uz - pz * uy
-    w[:, 4] = pz * ux - px * uz
-    w[:, 5] = px * uy - py * ux
-    out: Matrix = w @ jac
+def _features(u: Matrix, p: Matrix) -> Matrix:
+    """``[u, vec(u p^T)]`` per row, (P, 12) (:meth:`RobotModel.point_rate_basis`)."""
+    out: Matrix = np.concatenate(
+        (u, (u[:, :, None] * p[:, None, :]).reshape(-1, 9)), axis=1
+    )
     return out
 
 
@@ -462,6 +462,73 @@ def select_pairs(
 
 
 # ------------------------------------------------------------ the scene
+_DOT_LEFT: Final = np.array([2, 2, 3])
+_DOT_RIGHT: Final = np.array([3, 4, 4])
+"""Blocks of ``[P_1; P_2; d_1; d_2; r]`` whose dot products Ericson needs."""
+
+
+class PairConstants(NamedTuple):
+    """What does not change with ``q`` for a list of capsule pairs ``(a, b)``.
+
+    Attributes:
+        a, b: Capsule indices, shape (P,).
+        link_a, link_b: Their DH frames, shape (P,).
+        select: (5P, 2m) with ``select @ [p0; p1]`` the stacked ``P_1``,
+            ``P_2``, ``d_1 = Q_1 - P_1``, ``d_2 = Q_2 - P_2`` and ``r = P_1 -
+            P_2`` of every pair.
+        l2_a, l2_b: ``|d_1|^2``, ``|d_2|^2`` [m^2]; inv_l2_a, inv_l2_b their
+            inverses (0 for a point) [1/m^2], shape (P,).
+        radius_sum: ``R_1 + R_2`` [m]; radius_b: ``R_2`` [m], shape (P,).
+        partner_ids: :func:`self_obstacle_id` of ``b``, shape (P,).
+    """
+
+    a: IndexArray
+    b: IndexArray
+    link_a: IndexArray
+    link_b: IndexArray
+    select: Matrix
+    l2_a: Vector
+    l2_b: Vector
+    inv_l2_a: Vector
+    inv_l2_b: Vector
+    radius_sum: Vector
+    radius_b: Vector
+    partner_ids: IndexArray
+
+    @classmethod
+    def build(cls, model: RobotModel, a: IndexArray, b: IndexArray) -> PairConstants:
+        """The constants of the pairs ``(a[i], b[i])`` of ``model``'s capsules."""
+        m = len(model.capsule_names)
+        count = a.shape[0]
+        rows = np.arange(count)
+        select = np.zeros((5, count, 2 * m))
+        select[0, rows, a] = 1.0
+        select[1, rows, b] = 1.0
+        select[2, rows, m + a] = 1.0
+        select[2, rows, a] -= 1.0
+        select[3, rows, m + b] = 1.0
+        select[3, rows, b] -= 1.0
+        select[4] = select[0] - select[1]
+        l2, inv_l2 = model.capsule_l2, model.capsule_inv_l2
+        radius = model.capsule_radii
+        return cls(
+            a=a,
+            b=b,
+            link_a=model.capsule_links[a],
+            link_b=model.capsule_links[b],
+            select=select.reshape(5 * count, 2 * m),
+            l2_a=l2[a],
+            l2_b=l2[b],
+            inv_l2_a=inv_l2[a],
+            inv_l2_b=inv_l2[b],
+            radius_sum=radius[a] + radius[b],
+            radius_b=radius[b],
+            partner_ids=np.array(
+                [self_obstacle_id(int(i)) for i in b.tolist()], dtype=np.intp
+            ),
+        )
+
+
 class SelfDistanceScene(Sequence[DistancePair]):
     r"""Every kept self pair at one ``q``, as arrays; pairs on demand.
 
@@ -486,48 +553,35 @@ class SelfDistanceScene(Sequence[DistancePair]):
         generation: ``model.generation`` at computation.
     """
 
-    def __init__(
-        self,
-        model: RobotModel,
-        a: IndexArray,
-        b: IndexArray,
-        *,
-        link_a: IndexArray,
-        link_b: IndexArray,
-        radius_sum: Vector,
-        radius_b: Vector,
-    ) -> None:
+    def __init__(self, model: RobotModel, pairs: PairConstants) -> None:
         """Measure the pairs at the model's current ``q``.
 
-        Use :meth:`SelfCollision.scene`; ``radius_sum`` is ``R_1 + R_2`` and
-        ``radius_b`` is ``R_2`` of each pair [m], shape (P,).
+        Use :meth:`SelfCollision.scene`.
         """
         self.model = model
         self.generation = model.generation
-        self.a, self.b, self.link_a, self.link_b = a, b, link_a, link_b
-        seg = model.capsule_segments()
-        # Ericson's parameters from the dot products; |d1|^2, |d2|^2 and
-        # 1 / |d1|^2 are the rigid capsules' constants.
-        pa0, pb0 = seg.p0[a], seg.p0[b]
-        d1, d2 = seg.d_l[a], seg.d_l[b]
-        r = pa0 - pb0
+        self.a, self.b = pairs.a, pairs.b
+        self.link_a, self.link_b = pairs.link_a, pairs.link_b
+        count = pairs.a.shape[0]
+        # [P_1; P_2; d_1; d_2; r] of every pair in one product (r = P_1 - P_2).
+        v = (pairs.select @ model.capsule_segments().ends).reshape(5, count, 3)
+        pa0, pb0, d1, d2 = v[:4]
+        # b = d1.d2, c = d1.r, f = d2.r in one pass; |d1|^2, |d2|^2 and their
+        # inverses are the rigid capsules' constants (Ericson's parameters).
+        b, c, f = (v[_DOT_LEFT] * v[_DOT_RIGHT]).sum(axis=2)
         s, t = segment_parameters(
-            seg.l2[a],
-            np.einsum("kc,kc->k", d1, d2),
-            np.einsum("kc,kc->k", d1, r),
-            seg.l2[b],
-            np.einsum("kc,kc->k", d2, r),
-            inv_a=seg.inv_l2[a],
+            pairs.l2_a, b, c, pairs.l2_b, f, inv_a=pairs.inv_l2_a, inv_e=pairs.inv_l2_b
         )
-        c1 = pa0 + s[:, None] * d1
-        c2 = pb0 + t[:, None] * d2
+        s_col, t_col = s[:, None], t[:, None]
+        c1 = pa0 + s_col * d1
+        c2 = pb0 + t_col * d2
         diff = c1 - c2
-        d_o: Vector = np.sqrt(np.einsum("kc,kc->k", diff, diff))
-        degenerate = d_o < _TINY_DISTANCE
-        if degenerate.any():
+        d_o: Vector = np.sqrt((diff * diff).sum(axis=1))
+        if float(d_o.min(initial=math.inf)) < _TINY_DISTANCE:
+            degenerate = d_o < _TINY_DISTANCE
             normal = diff / np.where(degenerate, 1.0, d_o)[:, None]
             for i in np.flatnonzero(degenerate).tolist():
-                normal[i] = _perpendicular(seg.d_l[int(a[i])])
+                normal[i] = _perpendicular(d1[i])
         else:
             normal = diff / d_o[:, None]
         self.s: Vector = s
@@ -535,9 +589,11 @@ class SelfDistanceScene(Sequence[DistancePair]):
         self.p_a: Matrix = c1
         self.p_b: Matrix = c2
         self.d_o = d_o
-        self.d: Vector = d_o - radius_sum
+        self.d: Vector = d_o - pairs.radius_sum
         self.normal: Matrix = normal
-        self._radius_b = radius_b
+        self._radius_b = pairs.radius_b
+        self.partner_ids: IndexArray = pairs.partner_ids
+        """:func:`self_obstacle_id` of each pair's capsule ``b``, shape (P,)."""
 
     def __len__(self) -> int:
         return int(self.d.shape[0])
@@ -651,14 +707,9 @@ class SelfCollision:
         self.model = model
         self.reports: tuple[PairReport, ...] = tuple(reports)
         kept = [r for r in self.reports if r.kept]
-        links = model.capsule_links
         self.a: IndexArray = np.array([r.a for r in kept], dtype=np.intp)
         self.b: IndexArray = np.array([r.b for r in kept], dtype=np.intp)
-        self._link_a: IndexArray = links[self.a]
-        self._link_b: IndexArray = links[self.b]
-        radius = model.capsule_radii
-        self._radius_sum: Vector = radius[self.a] + radius[self.b]
-        self._radius_b: Vector = radius[self.b]
+        self._pairs = PairConstants.build(model, self.a, self.b)
 
     @classmethod
     def for_model(
@@ -718,6 +769,11 @@ class SelfCollision:
         return cls(model, reports)
 
     @property
+    def constants(self) -> PairConstants:
+        """The kept pairs' ``q``-independent arrays (for the compiled rows)."""
+        return self._pairs
+
+    @property
     def pair_names(self) -> tuple[tuple[str, str], ...]:
         """``(name_a, name_b)`` of every kept pair, in scene order."""
         return tuple((r.name_a, r.name_b) for r in self.reports if r.kept)
@@ -729,15 +785,7 @@ class SelfCollision:
 
     def scene(self) -> SelfDistanceScene:
         """Every kept pair at the model's current ``q`` (call after ``update``)."""
-        return SelfDistanceScene(
-            self.model,
-            self.a,
-            self.b,
-            link_a=self._link_a,
-            link_b=self._link_b,
-            radius_sum=self._radius_sum,
-            radius_b=self._radius_b,
-        )
+        return SelfDistanceScene(self.model, self._pairs)
 
 
 def _parallel_note(d1: Vector, d2: Vector, scene: SelfDistanceScene, i: int) -> str:

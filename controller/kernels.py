@@ -1,0 +1,460 @@
+r"""Compiled inner loops of the safety layer (numba, ahead of the first cycle).
+
+Why compiled: the layer's work per cycle is a few hundred floating-point
+operations on arrays of 1-30 rows, and in numpy every operation is a call of
+0.5-1.3 us on this project's 2-core development VM, so the rows of 16 pairs
+cost ~35 us and the self pairs ~70 us in calls, not in arithmetic. The same
+loops compiled by numba cost ~2 us (docs/performance.md, "Why the layer's
+inner loops are compiled"). Each kernel is the loop form of a numpy reference
+that stays in the code base and in the tests
+(:func:`controller.safety.rows_from_scene` against
+:func:`controller.geometry.DistanceScene.points_and_normals` and
+:func:`controller.self_collision.distance_gradient_rows`; :func:`self_pairs`
+against :class:`controller.self_collision.SelfDistanceScene`); the unit tests
+hold them equal to 1e-12.
+
+Compilation: ``cache=True`` keeps the machine code beside this file
+(``__pycache__``), so only the first import after an install compiles (about
+2 s); ``make run`` and ``make test`` do that in their set-up step
+(``python -m controller.kernels``). Every kernel has one explicit signature,
+so compiling happens at import, never inside a control cycle. Set
+``NUMBA_DISABLE_JIT=1`` to run them as plain Python (for a debugger).
+
+Conventions as in :mod:`controller.geometry`: base frame, metres, pair ``i``
+of a scene is obstacle ``i // m`` against capsule ``i % m``; distance-rate
+rows use :meth:`controller.model.RobotModel.point_rate_basis` ``B`` (12, n)
+with ``u . J_P[:, c] = [u, vec(u P^T)] . B[:, c]`` for joints ``c < link``.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numba
+import numpy as np
+
+__all__ = ["fast_check", "obstacle_rows", "self_pairs"]
+
+_TINY_DISTANCE = 1e-12
+"""As :mod:`controller.geometry`: below this distance [m] a pair has no normal."""
+_SELF_TINY_DISTANCE = 1e-9
+"""As :mod:`controller.self_collision`: the same for two capsule axes [m]."""
+_NOT_ALONG_X = 0.9
+_TINY_DENOMINATOR = 1e-30
+"""As :func:`controller.geometry.segment_parameters`."""
+
+_f8 = numba.float64
+_i8 = numba.intp
+_b1 = numba.boolean
+# Any layout: the inputs are often views (the scene's and the model's arrays).
+_F1 = _f8[:]
+_F2 = _f8[:, :]
+_I1 = _i8[:]
+_B1 = _b1[:]
+
+
+@numba.njit(cache=True, nogil=True)
+def _rate_row(  # noqa: PLR0917 (compiled: scalars, not a 3-vector object)
+    ux: float,
+    uy: float,
+    uz: float,
+    px: float,
+    py: float,
+    pz: float,
+    link: int,
+    basis: np.ndarray,
+    sign: float,
+    out: np.ndarray,
+    row: int,
+) -> None:  # pragma: no cover - compiled
+    """``out[row, c] += sign * u . J_P[:, c]`` for ``c < link`` (module doc)."""
+    for c in range(min(link, basis.shape[1])):
+        out[row, c] += sign * (
+            ux * (basis[0, c] + px * basis[3, c] + py * basis[4, c] + pz * basis[5, c])
+            + uy
+            * (basis[1, c] + px * basis[6, c] + py * basis[7, c] + pz * basis[8, c])
+            + uz
+            * (basis[2, c] + px * basis[9, c] + py * basis[10, c] + pz * basis[11, c])
+        )
+
+
+@numba.njit(cache=True, nogil=True)
+def _perpendicular(ax: float, ay: float, az: float) -> tuple[float, float, float]:
+    """As ``controller.geometry._perpendicular``: a unit vector normal to ``a``."""
+    norm = math.sqrt(ax * ax + ay * ay + az * az)
+    if norm == 0.0:
+        return 0.0, 0.0, 1.0
+    # axis x helper, helper e_x unless the axis is nearly along x.
+    if abs(ax) < _NOT_ALONG_X * norm:
+        vx, vy, vz = 0.0, az, -ay
+    else:
+        vx, vy, vz = -az, 0.0, ax
+    length = math.sqrt(vx * vx + vy * vy + vz * vz)
+    return vx / length, vy / length, vz / length
+
+
+_OUT = "float64[:], float64[:, :], float64[:], intp[:], intp[:], boolean[:]"
+"""The rows' outputs: distance, gradient, drift, obstacle id, capsule, capped."""
+
+
+@numba.njit(
+    "intp(float64[:], float64[:], float64[:], float64[:, :], float64[:, :], "
+    "float64[:, :], float64[:, :], intp[:], float64[:, :], intp[:], "
+    "float64[:, :], float64, boolean, boolean[:], float64[:, :], float64, "
+    + _OUT
+    + ")",
+    cache=True,
+    nogil=True,
+)
+def obstacle_rows(  # noqa: PLR0917 (compiled calls are positional)
+    d: np.ndarray,
+    x: np.ndarray,
+    t: np.ndarray,
+    q0: np.ndarray,
+    d2: np.ndarray,
+    p0: np.ndarray,
+    d_l: np.ndarray,
+    link: np.ndarray,
+    velocity: np.ndarray,
+    obstacle_ids: np.ndarray,
+    basis: np.ndarray,
+    d_influence: float,
+    has_explicit: bool,
+    explicit: np.ndarray,
+    explicit_normal: np.ndarray,
+    drift_offset: float,
+    d_out: np.ndarray,
+    gradient: np.ndarray,
+    drift: np.ndarray,
+    obstacle: np.ndarray,
+    capsule: np.ndarray,
+    capped: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    r"""The robot-obstacle pairs with ``d < d_influence`` as damper rows.
+
+    Selects the pairs (the closest one alone when none is that close), and
+    for each writes its distance, gradient row ``u^T J_P``, drift ``-u .
+    v_obstacle + drift_offset``, obstacle id and capsule, with ``P_r = p0 +
+    x d_l`` and the normal ``u`` from ``P_o = q0 + t d2`` to ``P_r`` (or
+    ``explicit_normal`` for a box pair; for ``|P_r - P_o| < 1e-12`` m a unit
+    vector normal to the link), in pair order.
+
+    Args:
+        d: The scene's surface distances [m], shape (P,).
+        x: ``P_r`` parameters along the links, (P,).
+        t: ``P_o`` parameters along the obstacle axes, (P,).
+        q0: Obstacle reference points [m], (N, 3).
+        d2: Obstacle reference axes [m], (N, 3) (zero for spheres).
+        p0: Capsule start points [m], (m, 3).
+        d_l: Capsule axes [m], (m, 3).
+        link: DH frame of each capsule, (m,).
+        velocity: Obstacle velocities [m/s], (N, 3).
+        obstacle_ids: Feed ids of the obstacles, (N,).
+        basis: ``point_rate_basis`` (12, n).
+        d_influence: Selection distance [m].
+        has_explicit: Whether any pair has an explicit normal.
+        explicit: Per pair, whether its normal is explicit, (P,) or (0,).
+        explicit_normal: Those normals, (P, 3) or (0, 3).
+        drift_offset: Added to every drift [m/s] (stale data: the inflation).
+        d_out: Output: distances [m], (>= rows,).
+        gradient: Output: rows [m/rad], (>= rows, n).
+        drift: Output: drifts [m/s].
+        obstacle: Output: obstacle ids.
+        capsule: Output: capsule indices.
+        capped: Output: True (robot-obstacle rows set the speed cap).
+
+    Returns:
+        The number of rows written (0 for an empty scene).
+    """
+    total = d.shape[0]
+    m = p0.shape[0]
+    n = gradient.shape[1]
+    best = 0
+    near = 0
+    for i in range(total):
+        if d[i] < d_influence:
+            near += 1
+        if d[i] < d[best]:
+            best = i
+    count = 0
+    for i in range(total):
+        if not (d[i] < d_influence or (near == 0 and i == best)):
+            continue
+        j = i // m
+        k = i - j * m
+        xi = x[i]
+        px = p0[k, 0] + xi * d_l[k, 0]
+        py = p0[k, 1] + xi * d_l[k, 1]
+        pz = p0[k, 2] + xi * d_l[k, 2]
+        if has_explicit and explicit[i]:
+            ux, uy, uz = explicit_normal[i, 0], explicit_normal[i, 1], explicit_normal[i, 2]  # fmt: skip  # noqa: E501
+        else:
+            ti = t[i]
+            ux = px - (q0[j, 0] + ti * d2[j, 0])
+            uy = py - (q0[j, 1] + ti * d2[j, 1])
+            uz = pz - (q0[j, 2] + ti * d2[j, 2])
+            length = math.sqrt(ux * ux + uy * uy + uz * uz)
+            if length < _TINY_DISTANCE:
+                ux, uy, uz = _perpendicular(d_l[k, 0], d_l[k, 1], d_l[k, 2])
+            else:
+                ux, uy, uz = ux / length, uy / length, uz / length
+        for c in range(n):
+            gradient[count, c] = 0.0
+        _rate_row(ux, uy, uz, px, py, pz, link[k], basis, 1.0, gradient, count)
+        d_out[count] = d[i]
+        v = ux * velocity[j, 0] + uy * velocity[j, 1] + uz * velocity[j, 2]
+        drift[count] = drift_offset - v
+        obstacle[count] = obstacle_ids[j]
+        capsule[count] = k
+        capped[count] = True
+        count += 1
+    return count
+
+
+@numba.njit(
+    "Tuple((intp, float64))(float64[:, :], intp[:], intp[:], intp[:], intp[:], "
+    "float64[:], float64[:], float64[:], float64[:], float64[:], intp[:], "
+    "float64[:, :], float64, " + _OUT + ")",
+    cache=True,
+    nogil=True,
+)
+def self_pairs(  # noqa: PLR0917 (compiled calls are positional)
+    ends: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    link_a: np.ndarray,
+    link_b: np.ndarray,
+    l2_a: np.ndarray,
+    l2_b: np.ndarray,
+    inv_l2_a: np.ndarray,
+    inv_l2_b: np.ndarray,
+    radius_sum: np.ndarray,
+    partner_ids: np.ndarray,
+    basis: np.ndarray,
+    d_influence: float,
+    d_out: np.ndarray,
+    gradient: np.ndarray,
+    drift: np.ndarray,
+    obstacle: np.ndarray,
+    capsule: np.ndarray,
+    capped: np.ndarray,
+) -> tuple[int, float]:  # pragma: no cover - compiled
+    r"""Every self pair's distance, and the rows of those within ``d_influence``.
+
+    Ericson's clamped segment-segment parameters from the dot products
+    (:func:`controller.geometry.segment_parameters`), ``C_1 = P_1 + s d_1``,
+    ``C_2 = P_2 + t d_2``, ``d = |C_1 - C_2| - R_1 - R_2`` and, for the pairs
+    kept, ``u_0^T (J_a(C_1) - J_b(C_2))`` with ``u_0 = (C_1 - C_2) / |C_1 -
+    C_2|`` (a unit vector normal to ``d_1`` for crossing axes): the numbers of
+    :class:`controller.self_collision.SelfDistanceScene` and its
+    ``gradient_rows``.
+
+    Args:
+        ends: The capsules' ``[p0; p1]`` [m], (2m, 3).
+        a: Capsule of ``C_1`` of each pair, (P,).
+        b: Capsule of ``C_2``, (P,).
+        link_a: DH frame of capsule ``a``, (P,).
+        link_b: DH frame of capsule ``b``, (P,).
+        l2_a: ``|d_1|^2`` [m^2], (P,).
+        l2_b: ``|d_2|^2`` [m^2], (P,).
+        inv_l2_a: ``1 / |d_1|^2`` (0 for a point) [1/m^2], (P,).
+        inv_l2_b: ``1 / |d_2|^2`` (0 for a point) [1/m^2], (P,).
+        radius_sum: ``R_1 + R_2`` [m], (P,).
+        partner_ids: ``self_obstacle_id(b)`` of each pair, (P,).
+        basis: ``point_rate_basis`` (12, n).
+        d_influence: Rows for pairs with ``d < d_influence`` [m].
+        d_out: Output: distances [m], (>= rows,).
+        gradient: Output: rows [m/rad], (>= rows, n).
+        drift: Output: 0 (both sides are the arm's).
+        obstacle: Output: ``partner_ids`` of the rows.
+        capsule: Output: capsule ``a`` of the rows.
+        capped: Output: False (self pairs do not set the speed cap).
+
+    Returns:
+        ``(rows written, least distance over every pair [m])`` (``inf``
+        without pairs).
+    """
+    m = ends.shape[0] // 2
+    n = gradient.shape[1]
+    count = 0
+    d_min = math.inf
+    for i in range(a.shape[0]):
+        ia, ib = a[i], b[i]
+        p1x, p1y, p1z = ends[ia, 0], ends[ia, 1], ends[ia, 2]
+        p2x, p2y, p2z = ends[ib, 0], ends[ib, 1], ends[ib, 2]
+        q1, q2 = m + ia, m + ib
+        d1x, d1y, d1z = ends[q1, 0] - p1x, ends[q1, 1] - p1y, ends[q1, 2] - p1z
+        d2x, d2y, d2z = ends[q2, 0] - p2x, ends[q2, 1] - p2y, ends[q2, 2] - p2z
+        rx, ry, rz = p1x - p2x, p1y - p2y, p1z - p2z
+        aa, e = l2_a[i], l2_b[i]
+        bb = d1x * d2x + d1y * d2y + d1z * d2z
+        c = d1x * rx + d1y * ry + d1z * rz
+        f = d2x * rx + d2y * ry + d2z * rz
+        denom = max(aa * e - bb * bb, _TINY_DENOMINATOR)
+        s0 = min(max((bb * f - c * e) / denom, 0.0), 1.0)
+        t = min(max((bb * s0 + f) * inv_l2_b[i], 0.0), 1.0)
+        s = min(max((bb * t - c) * inv_l2_a[i], 0.0), 1.0)
+        c1x, c1y, c1z = p1x + s * d1x, p1y + s * d1y, p1z + s * d1z
+        c2x, c2y, c2z = p2x + t * d2x, p2y + t * d2y, p2z + t * d2z
+        ux, uy, uz = c1x - c2x, c1y - c2y, c1z - c2z
+        d_o = math.sqrt(ux * ux + uy * uy + uz * uz)
+        dist = d_o - radius_sum[i]
+        d_min = min(d_min, dist)
+        if not dist < d_influence:
+            continue
+        if d_o < _SELF_TINY_DISTANCE:
+            ux, uy, uz = _perpendicular(d1x, d1y, d1z)
+        else:
+            ux, uy, uz = ux / d_o, uy / d_o, uz / d_o
+        for col in range(n):
+            gradient[count, col] = 0.0
+        _rate_row(ux, uy, uz, c1x, c1y, c1z, link_a[i], basis, 1.0, gradient, count)
+        _rate_row(ux, uy, uz, c2x, c2y, c2z, link_b[i], basis, -1.0, gradient, count)
+        d_out[count] = dist
+        drift[count] = 0.0
+        obstacle[count] = partner_ids[i]
+        capsule[count] = ia
+        capped[count] = False
+        count += 1
+    return count, d_min
+
+
+@numba.njit(
+    "Tuple((boolean, intp, float64, float64))(float64[:], float64[:], "
+    "float64[:], float64[:], float64[:, :], float64[:], boolean[:], float64[:], "
+    "float64[:], float64, float64[:], float64[:], float64[:], float64[:], "
+    "float64[:], float64[:], float64, float64, float64, float64, float64, "
+    "float64, float64, float64, float64)",
+    cache=True,
+    nogil=True,
+)
+def fast_check(  # noqa: PLR0917 (compiled calls are positional)
+    q: np.ndarray,
+    desired: np.ndarray,
+    previous: np.ndarray,
+    d: np.ndarray,
+    gradient: np.ndarray,
+    drift: np.ndarray,
+    capped: np.ndarray,
+    qd_max: np.ndarray,
+    dqd: np.ndarray,
+    d_influence: float,
+    q_mid: np.ndarray,
+    q_free: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    joint_influence: np.ndarray,
+    joint_gain: np.ndarray,
+    gain: float,
+    gain_d_safe: float,
+    joint_margin: float,
+    cap_distance: float,
+    active_tol: float,
+    cap_top: float,
+    cap_floor: float,
+    cap_slope: float,
+    d_safe: float,
+) -> tuple[bool, int, float, float]:  # pragma: no cover - compiled
+    r"""The speed cap, and whether ``desired`` already meets every constraint.
+
+    The cap (:meth:`controller.safety.SafetyLayer.speed_cap`) from the least
+    distance of the ``capped`` rows; then the guard's tests (``|qd_j| <=
+    min(qd_max_j, cap)``, ``|qd_j - previous_j| / dqd_j <= 1``), every pair
+    damper with ``d < d_influence`` (``gradient qd - (gain d_s - gain d -
+    drift) >= 0``) and every joint damper within ``rho_j`` of a limit
+    (``+-qd_j + xi_j / (rho_j - rho_s) (m_j - rho_s) >= 0``): the fast path
+    of :meth:`controller.safety.SafetyLayer.filter`, with the rows and bounds
+    of its ``_problem``. A non-finite value fails a test.
+
+    Args:
+        q: Joint positions [rad], (n,).
+        desired: The strategy's command [rad/s], (n,).
+        previous: The previous command [rad/s], (n,).
+        d: Row distances [m], (P,).
+        gradient: Row gradients [m/rad], (P, n).
+        drift: Row drifts [m/s], (P,).
+        capped: Whether each row sets the cap, (P,).
+        qd_max: Joint speed limits [rad/s], (n,).
+        dqd: The acceleration window per cycle [rad/s], (n,).
+        d_influence: Rows at or beyond this [m] carry no damper.
+        q_mid: Mid-range of each joint [rad], (n,).
+        q_free: Half range less ``rho_j`` [rad], (n,).
+        q_min: Lower joint limits [rad], (n,).
+        q_max: Upper joint limits [rad], (n,).
+        joint_influence: ``rho_j`` [rad], (n,).
+        joint_gain: ``xi_j / (rho_j - rho_s)`` [1/s], (n,).
+        gain: ``xi / (d_i - d_s)`` [1/s].
+        gain_d_safe: ``gain d_s`` [m/s].
+        joint_margin: ``rho_s`` [rad].
+        cap_distance: Beyond this [m] no cap (``cap_top``).
+        active_tol: A damper within this of its bound is active.
+        cap_top: ``max(qd_max)`` [rad/s].
+        cap_floor: The cap at ``d_s`` [rad/s].
+        cap_slope: Its growth per metre [rad/s/m].
+        d_safe: ``d_s`` [m].
+
+    Returns:
+        ``(ok, active, cap, d_min)``: all met; damper rows within
+        ``active_tol`` of their bound (when ``ok``); the cap [rad/s]; the least
+        row distance [m] (``inf`` without rows).
+    """
+    n = desired.shape[0]
+    d_min = math.inf
+    d_capped = math.inf
+    for i in range(d.shape[0]):
+        d_min = min(d_min, d[i])
+        if capped[i]:
+            d_capped = min(d_capped, d[i])
+    # As SafetyLayer.speed_cap, branch for branch (its exact values).
+    if d_capped >= cap_distance:
+        cap = cap_top
+    elif d_capped <= d_safe:
+        cap = cap_floor
+    else:
+        cap = cap_floor + cap_slope * (d_capped - d_safe)
+    for j in range(n):
+        # "not <=" so that a NaN fails.
+        if not abs(desired[j]) <= min(qd_max[j], cap):
+            return False, 0, cap, d_min
+        if not abs(desired[j] - previous[j]) / dqd[j] <= 1.0:
+            return False, 0, cap, d_min
+    active = 0
+    for i in range(d.shape[0]):
+        if not d[i] < d_influence:
+            continue
+        rate = 0.0
+        for j in range(n):
+            rate += gradient[i, j] * desired[j]
+        margin = rate - (gain_d_safe - gain * d[i] - drift[i])
+        if not margin >= 0.0:
+            return False, 0, cap, d_min
+        if margin <= active_tol:
+            active += 1
+    for j in range(n):
+        if abs(q[j] - q_mid[j]) <= q_free[j]:
+            continue
+        lower = q[j] - q_min[j]
+        upper = q_max[j] - q[j]
+        if not (math.isfinite(lower) and math.isfinite(upper)):
+            return False, 0, cap, d_min
+        for side, room in ((1.0, lower), (-1.0, upper)):
+            if room < joint_influence[j]:
+                margin = side * desired[j] + joint_gain[j] * (room - joint_margin)
+                if not margin >= 0.0:
+                    return False, 0, cap, d_min
+                if margin <= active_tol:
+                    active += 1
+    return True, active, cap, d_min
+
+
+def main() -> int:
+    """Compile (or load) every kernel: ``python -m controller.kernels``."""
+    # The explicit signatures compile at import; importing is the work.
+    names = ", ".join(__all__)
+    sys.stdout.write(f"controller.kernels ready ({names})\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

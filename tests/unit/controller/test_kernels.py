@@ -1,0 +1,286 @@
+"""The safety layer's compiled loops against their numpy references.
+
+:mod:`controller.kernels` computes, in loops, what the numpy code of
+:mod:`controller.geometry` and :mod:`controller.self_collision` computes in
+array operations; here both run on random arms and scenes (spheres, capsules
+and boxes, near and far) and must agree to rounding.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from hypothesis import example, given, settings
+from hypothesis import strategies as st
+
+from controller.geometry import DistanceScene, compute_scene
+from controller.model import RobotModel
+from controller.safety import (
+    PairRows,
+    SafetyLayer,
+    SafetyParams,
+    layer_rows,
+    rows_from_scene,
+    rows_from_self,
+)
+from controller.self_collision import SelfCollision, distance_gradient_rows
+from protocol.wire.obstacles import Obstacle, Shape
+from protocol.world.robots import get_description
+from tests.unit.controller.controller_cases import Array
+
+ROBOTS = ("ur5e", "iiwa7")
+TOL = 1e-12
+DT = 0.002
+EXAMPLES = settings(max_examples=60, deadline=None)
+
+
+@lru_cache(maxsize=4)
+def _model(name: str) -> RobotModel:
+    return RobotModel.from_description(get_description(name))
+
+
+@lru_cache(maxsize=4)
+def _self_collision(name: str) -> SelfCollision:
+    return SelfCollision.for_model(_model(name))
+
+
+def _vec3(a: Array) -> tuple[float, float, float]:
+    return float(a[0]), float(a[1]), float(a[2])
+
+
+def _random_q(name: str, rng: np.random.Generator) -> Array:
+    desc = get_description(name)
+    lo = np.maximum(np.array(desc.q_min), -math.pi)
+    hi = np.minimum(np.array(desc.q_max), math.pi)
+    q: Array = rng.uniform(lo, hi)
+    return q
+
+
+def _obstacles(
+    model: RobotModel, rng: np.random.Generator, count: int
+) -> list[Obstacle]:
+    """Spheres, capsules and boxes 0-0.4 m from random capsules, some moving."""
+    seg = model.capsule_segments()
+    out: list[Obstacle] = []
+    for i in range(count):
+        k = int(rng.integers(len(seg.radius)))
+        on_axis = seg.p0[k] + rng.uniform() * seg.d_l[k]
+        direction = rng.normal(size=3)
+        direction /= np.linalg.norm(direction)
+        centre = on_axis + direction * (seg.radius[k] + rng.uniform(0.0, 0.4))
+        velocity = rng.normal(size=3) * rng.uniform(0.0, 0.5)
+        shape = [Shape.SPHERE, Shape.CAPSULE, Shape.BOX][i % 3]
+        size = {
+            Shape.SPHERE: (float(rng.uniform(0.02, 0.1)),),
+            Shape.CAPSULE: (
+                float(rng.uniform(0.02, 0.08)),
+                float(rng.uniform(0.05, 0.3)),
+            ),
+            Shape.BOX: tuple(float(v) for v in rng.uniform(0.02, 0.1, size=3)),
+        }[shape]
+        quaternion = rng.normal(size=4)
+        quaternion /= np.linalg.norm(quaternion)
+        out.append(
+            Obstacle(
+                i + 3,
+                shape,
+                _vec3(centre),
+                orientation=(
+                    float(quaternion[0]),
+                    float(quaternion[1]),
+                    float(quaternion[2]),
+                    float(quaternion[3]),
+                ),
+                size=size,
+                velocity=_vec3(velocity),
+            )
+        )
+    return out
+
+
+def _reference_obstacle_rows(
+    scene: DistanceScene, d_influence: float, offset: float
+) -> PairRows:
+    """The numpy form: select, then normals, gradients and drifts of those pairs."""
+    model = scene.model
+    index = np.flatnonzero(scene.d < d_influence)
+    if not index.size:
+        index = np.array([int(scene.d.argmin())], dtype=np.intp)
+    p_robot, normal = scene.points_and_normals(index)
+    j, k = np.divmod(index, len(model.capsule_names))
+    gradient = distance_gradient_rows(model, scene.segments.link[k], p_robot, normal)
+    drift = offset - (normal * scene.obstacle_velocity[j]).sum(axis=1)
+    return PairRows(
+        d=scene.d[index],
+        gradient=gradient,
+        drift=drift,
+        obstacle=scene.obstacle_ids[j],
+        capsule=k,
+        capped=np.ones(index.size, dtype=np.bool_),
+    )
+
+
+def _assert_rows_equal(got: PairRows, want: PairRows) -> None:
+    assert got.d.shape == want.d.shape
+    np.testing.assert_allclose(got.d, want.d, rtol=0, atol=TOL)
+    np.testing.assert_allclose(got.gradient, want.gradient, rtol=0, atol=TOL)
+    np.testing.assert_allclose(got.drift, want.drift, rtol=0, atol=TOL)
+    assert np.array_equal(got.obstacle, want.obstacle)
+    assert np.array_equal(got.capsule, want.capsule)
+    assert np.array_equal(got.capped, want.capped)
+
+
+@EXAMPLES
+@given(
+    st.sampled_from(ROBOTS),
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 9),
+    st.floats(0.02, 0.5),
+    st.sampled_from([0.0, -0.25]),
+)
+@example("ur5e", 0, 3, 0.02, 0.0)  # nothing in range: the closest pair alone
+def test_obstacle_rows_match_the_numpy_form(
+    name: str, seed: int, count: int, d_influence: float, offset: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    model = _model(name)
+    model.update(_random_q(name, rng))
+    scene = compute_scene(model, _obstacles(model, rng, count))
+    rows, d_self = layer_rows(scene, d_influence, drift_offset=offset)
+    _assert_rows_equal(rows, _reference_obstacle_rows(scene, d_influence, offset))
+    assert d_self == math.inf
+    _assert_rows_equal(
+        rows_from_scene(scene, d_influence),
+        _reference_obstacle_rows(scene, d_influence, 0.0),
+    )
+
+
+def test_a_sphere_centred_on_a_link_axis_gets_a_normal_across_the_link() -> None:
+    model = _model("ur5e")
+    model.update(np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0]))
+    seg = model.capsule_segments()
+    centre = seg.p0[2] + 0.5 * seg.d_l[2]  # on the forearm's axis: no direction
+    scene = compute_scene(
+        model, [Obstacle(1, Shape.SPHERE, _vec3(centre), size=(0.05,))]
+    )
+    rows = rows_from_scene(scene, 0.15)
+    _assert_rows_equal(rows, _reference_obstacle_rows(scene, 0.15, 0.0))
+    _, normal = scene.points_and_normals(np.flatnonzero(scene.d < 0.15))
+    assert np.allclose(np.linalg.norm(normal, axis=1), 1.0)
+
+
+@EXAMPLES
+@given(st.sampled_from(ROBOTS), st.integers(0, 2**32 - 1), st.floats(0.02, 0.6))
+def test_self_rows_match_the_self_scene(
+    name: str, seed: int, d_influence: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    model = _model(name)
+    model.update(_random_q(name, rng))
+    own = _self_collision(name)
+    obstacles = _obstacles(model, rng, 2)
+    scene = compute_scene(model, obstacles)
+    rows, d_self = layer_rows(scene, d_influence, own)
+    self_scene = own.scene()
+    want = rows_from_self(self_scene, d_influence)
+    first = _reference_obstacle_rows(scene, d_influence, 0.0).d.size
+    tail = PairRows(
+        rows.d[first:],
+        rows.gradient[first:],
+        rows.drift[first:],
+        rows.obstacle[first:],
+        rows.capsule[first:],
+        rows.capped[first:],
+    )
+    _assert_rows_equal(tail, want)
+    assert abs(d_self - self_scene.d_min) <= TOL
+
+
+def _reference_fast_path(
+    layer: SafetyLayer, q: Array, desired: Array, previous: Array, rows: PairRows
+) -> bool:
+    """Whether ``desired`` passes the guard's tests and every damper (numpy)."""
+    p = layer.params
+    cap = (
+        layer.speed_cap(float(rows.d[rows.capped].min()))
+        if rows.capped.any()
+        else float(layer.qd_max.max())
+    )
+    v = np.minimum(layer.qd_max, cap)
+    if not (
+        np.all(np.abs(desired) <= v)
+        and np.max(np.abs(desired - previous) / (layer.qdd_max * DT)) <= 1.0
+    ):
+        return False
+    near = rows.d < layer.d_influence
+    span = layer.d_influence - p.d_safe
+    rate = rows.gradient[near] @ desired + rows.drift[near]
+    if np.any(rate < -layer.xi * (rows.d[near] - p.d_safe) / span):
+        return False
+    for margin, speed in ((q - layer.q_min, desired), (layer.q_max - q, -desired)):
+        inside = margin < layer.joint_influence
+        bound = (
+            -layer.joint_xi[inside]
+            * (margin[inside] - p.joint_margin)
+            / (layer.joint_influence[inside] - p.joint_margin)
+        )
+        if np.any(speed[inside] < bound):
+            return False
+    return True
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.sampled_from(ROBOTS),
+    st.integers(0, 2**32 - 1),
+    st.sampled_from([0.02, 0.2, 1.0]),
+    st.booleans(),
+)
+def test_the_fast_path_accepts_exactly_what_satisfies_every_constraint(
+    name: str, seed: int, scale: float, near_limits: bool
+) -> None:
+    desc = get_description(name)
+    rng = np.random.default_rng(seed)
+    model = _model(name)
+    q = _random_q(name, rng)
+    if near_limits:  # some joints within their dampers' reach
+        pick = rng.random(desc.dof) < 0.5
+        edge = np.where(rng.random(desc.dof) < 0.5, desc.q_min, desc.q_max)
+        q = np.where(pick, np.array(edge) - np.sign(edge) * rng.uniform(0.01, 0.3), q)
+    model.update(q)
+    layer = SafetyLayer(
+        desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT, SafetyParams()
+    )
+    scene = compute_scene(model, _obstacles(model, rng, 3))
+    rows, _ = layer_rows(scene, layer.d_influence, _self_collision(name))
+    qd_max = np.array(desc.qd_max)
+    desired = rng.uniform(-qd_max, qd_max) * scale
+    previous = (
+        desired + rng.uniform(-1.0, 1.0, desc.dof) * np.array(desc.qdd_max) * DT * 0.9
+    )
+    result = layer.filter(q, desired, previous, rows)
+    assert (not result.modified) == _reference_fast_path(
+        layer, q, desired, previous, rows
+    )
+    assert result.d_min == (float(rows.d.min()) if rows.d.size else math.inf)
+    if not result.modified:
+        assert np.array_equal(result.qd, desired)
+
+
+def test_a_non_finite_command_never_takes_the_fast_path() -> None:
+    desc = get_description("ur5e")
+    model = _model("ur5e")
+    q = np.array([0.0, -1.57, 1.57, -1.57, -1.57, 0.0])
+    model.update(q)
+    layer = SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT)
+    rows = rows_from_scene(compute_scene(model, []), layer.d_influence)
+    desired = np.zeros(6)
+    desired[3] = math.nan
+    try:
+        layer.filter(q, desired, np.zeros(6), rows)
+    except ValueError as exc:
+        assert "finite" in str(exc)
+    else:
+        raise AssertionError("a NaN command was let through")
