@@ -183,6 +183,8 @@ class _Run:
         try:
             state = self.link.start()
             self._prepare(state)
+            # The set-up took ~0.2 s: hold still from the newest state on.
+            state = self.link.receive_state()
             # Everything allocated so far lives for the whole run: keep it out
             # of the collector's generations so a GC pass never walks it
             # mid-cycle.

@@ -5,20 +5,28 @@ operations on arrays of 1-30 rows, and in numpy every operation is a call of
 0.5-1.3 us on this project's 2-core development VM, so the rows of 16 pairs
 cost ~35 us and the self pairs ~70 us in calls, not in arithmetic. The same
 loops compiled by numba cost ~2 us (docs/performance.md, "Why the layer's
-inner loops are compiled"). Each kernel is the loop form of a numpy reference
-that stays in the code base and in the tests
-(:func:`controller.safety.rows_from_scene` against
-:func:`controller.geometry.DistanceScene.points_and_normals` and
-:func:`controller.self_collision.distance_gradient_rows`; :func:`self_pairs`
-against :class:`controller.self_collision.SelfDistanceScene`); the unit tests
-hold them equal to 1e-12.
+inner loops are compiled"). What is here:
+
+* :func:`obstacle_rows` and :func:`self_pairs`: the damper rows, the loop
+  form of :func:`controller.geometry.DistanceScene.points_and_normals` with
+  :func:`controller.self_collision.distance_gradient_rows`, and of
+  :class:`controller.self_collision.SelfDistanceScene`; the unit tests hold
+  them to those numpy forms to 1e-12 (``tests/unit/controller/test_kernels.py``).
+* :func:`fast_check`: whether the strategy's command already meets every
+  constraint (the common cycle), and :func:`layer_problem`: the QP's box and
+  rows when it does not.
+* :func:`box_qp`: the QP itself, Goldfarb and Idnani's dual active-set method
+  (quadprog's), held to quadprog's answers by the tests; quadprog stays the
+  fallback when it reports a numerical breakdown.
 
 Compilation: ``cache=True`` keeps the machine code beside this file
-(``__pycache__``), so only the first import after an install compiles (about
-2 s); ``make run`` and ``make test`` do that in their set-up step
-(``python -m controller.kernels``). Every kernel has one explicit signature,
-so compiling happens at import, never inside a control cycle. Set
-``NUMBA_DISABLE_JIT=1`` to run them as plain Python (for a debugger).
+(``__pycache__``), so only the first import after an install or an edit
+compiles (10-25 s on the 2-core VM); ``make run`` and ``make test`` do that in
+their set-up step (``python -m controller.kernels``). Every public kernel has
+one explicit signature, so compiling happens at import, never inside a
+control cycle; importing numba and loading the cache adds about 2 s to the
+controller's start. Set ``NUMBA_DISABLE_JIT=1`` to run them as plain Python
+(for a debugger).
 
 Conventions as in :mod:`controller.geometry`: base frame, metres, pair ``i``
 of a scene is obstacle ``i // m`` against capsule ``i % m``; distance-rate
@@ -34,7 +42,26 @@ import sys
 import numba
 import numpy as np
 
-__all__ = ["fast_check", "obstacle_rows", "self_pairs"]
+__all__ = [
+    "FILTER_CLIPPED",
+    "FILTER_FALLBACK",
+    "FILTER_NONFINITE_COMMAND",
+    "FILTER_NONFINITE_Q",
+    "FILTER_SLACK",
+    "FILTER_SOLVED",
+    "FILTER_UNCHANGED",
+    "JOINT_ROWS",
+    "QP_DEGENERATE",
+    "QP_INFEASIBLE",
+    "QP_OK",
+    "SCALARS",
+    "box_qp",
+    "fast_check",
+    "layer_filter",
+    "layer_problem",
+    "obstacle_rows",
+    "self_pairs",
+]
 
 _TINY_DISTANCE = 1e-12
 """As :mod:`controller.geometry`: below this distance [m] a pair has no normal."""
@@ -448,10 +475,540 @@ def fast_check(  # noqa: PLR0917 (compiled calls are positional)
     return True, active, cap, d_min
 
 
+@numba.njit(
+    "intp(float64[:], float64[:], float64[:], float64[:, :], float64[:], "
+    "float64[:], float64[:], float64[:], float64, float64[:], float64[:], "
+    "float64[:], float64[:], float64[:], float64[:], float64, float64, float64, "
+    "float64[:, :], float64[:], float64[:], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def layer_problem(  # noqa: PLR0917 (compiled calls are positional)
+    q: np.ndarray,
+    previous: np.ndarray,
+    d: np.ndarray,
+    gradient: np.ndarray,
+    drift: np.ndarray,
+    v: np.ndarray,
+    qd_max: np.ndarray,
+    dqd_inner: np.ndarray,
+    d_influence: float,
+    q_mid: np.ndarray,
+    q_free: np.ndarray,
+    q_min: np.ndarray,
+    q_max: np.ndarray,
+    joint_influence: np.ndarray,
+    joint_gain: np.ndarray,
+    gain: float,
+    gain_d_safe: float,
+    joint_margin: float,
+    a_out: np.ndarray,
+    b_out: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    r"""The QP of :meth:`controller.safety.SafetyLayer.filter`: box and damper rows.
+
+    The box (2): ``[-v_j, v_j]`` met with the acceleration window around the
+    previous command (clipped to the speed limits), ``previous_j +-
+    dqd_inner_j``; where they do not meet, the window's near end. The rows
+    ``A qd >= b``: (3) for every pair with ``d < d_influence``, ``gradient qd
+    >= gain d_s - gain d - drift``; (4) for every joint within ``rho_j`` of a
+    limit, ``+-qd_j >= -xi_j / (rho_j - rho_s) (m_j - rho_s)``.
+
+    Args:
+        q: Joint positions [rad], (n,), finite.
+        previous: The previous command [rad/s], (n,), finite.
+        d: Row distances [m], (P,).
+        gradient: Row gradients [m/rad], (P, n).
+        drift: Row drifts [m/s], (P,).
+        v: Speed bound per joint (limit and cap) [rad/s], (n,).
+        qd_max: Joint speed limits [rad/s], (n,).
+        dqd_inner: The acceleration window per cycle, shrunk [rad/s], (n,).
+        d_influence: Rows at or beyond this [m] carry no damper.
+        q_mid: Mid-range of each joint [rad], (n,).
+        q_free: Half range less ``rho_j`` [rad], (n,).
+        q_min: Lower joint limits [rad], (n,).
+        q_max: Upper joint limits [rad], (n,).
+        joint_influence: ``rho_j`` [rad], (n,).
+        joint_gain: ``xi_j / (rho_j - rho_s)`` [1/s], (n,).
+        gain: ``xi / (d_i - d_s)`` [1/s].
+        gain_d_safe: ``gain d_s`` [m/s].
+        joint_margin: ``rho_s`` [rad].
+        a_out: Output: the rows, (>= P + 2n, n).
+        b_out: Output: their bounds, (>= P + 2n,).
+        lo: Output: the box's lower ends [rad/s], (n,).
+        hi: Output: its upper ends [rad/s], (n,).
+
+    Returns:
+        The number of rows written.
+    """
+    n = q.shape[0]
+    for j in range(n):
+        p = min(max(previous[j], -qd_max[j]), qd_max[j])
+        lo[j] = min(max(-v[j], p - dqd_inner[j]), p + dqd_inner[j])
+        hi[j] = min(max(v[j], p - dqd_inner[j]), p + dqd_inner[j])
+    count = 0
+    for i in range(d.shape[0]):
+        if not d[i] < d_influence:
+            continue
+        for j in range(n):
+            a_out[count, j] = gradient[i, j]
+        b_out[count] = gain_d_safe - gain * d[i] - drift[i]
+        count += 1
+    for j in range(n):
+        if abs(q[j] - q_mid[j]) <= q_free[j]:
+            continue
+        for side, room in ((1.0, q[j] - q_min[j]), (-1.0, q_max[j] - q[j])):
+            if room < joint_influence[j]:
+                for c in range(n):
+                    a_out[count, c] = 0.0
+                a_out[count, j] = side
+                b_out[count] = -joint_gain[j] * (room - joint_margin)
+                count += 1
+    return count
+
+
+QP_OK = 0
+""":func:`box_qp` found the minimiser."""
+QP_INFEASIBLE = 1
+"""The constraints cannot all hold (no step can reduce the violation)."""
+QP_DEGENERATE = 2
+"""A constraint to add was linearly dependent on the active ones, or the
+iterations ran out: the caller should use another solver."""
+_QP_FEASIBLE_TOL = 1e-12
+"""A constraint violated by less than this [its units] counts as met."""
+_QP_ZERO = 1e-14
+"""Below this a primal step direction counts as zero."""
+
+
+@numba.njit(cache=True, nogil=True)
+def _add_constraint(
+    r_mat: np.ndarray, j_mat: np.ndarray, d: np.ndarray, iq: int, r_norm: float
+) -> tuple[bool, float]:  # pragma: no cover - compiled
+    """Goldfarb-Idnani's update of ``J`` and ``R`` for one more active row.
+
+    Givens rotations zero ``d[iq+1:]`` (rotating the columns of ``J`` with
+    them), then ``d[:iq+1]`` becomes column ``iq`` of ``R``. False when the
+    new row is (numerically) dependent on the active ones.
+    """
+    n = j_mat.shape[0]
+    for j in range(n - 1, iq, -1):
+        cc = d[j - 1]
+        ss = d[j]
+        h = math.hypot(cc, ss)
+        if h == 0.0:
+            continue
+        d[j] = 0.0
+        ss /= h
+        cc /= h
+        if cc < 0.0:
+            cc, ss = -cc, -ss
+            d[j - 1] = -h
+        else:
+            d[j - 1] = h
+        xny = ss / (1.0 + cc)
+        for k in range(n):
+            t1 = j_mat[k, j - 1]
+            t2 = j_mat[k, j]
+            j_mat[k, j - 1] = t1 * cc + t2 * ss
+            j_mat[k, j] = xny * (t1 + j_mat[k, j - 1]) - t2
+    for i in range(iq + 1):
+        r_mat[i, iq] = d[i]
+    if abs(d[iq]) <= 1e-14 * r_norm:
+        return False, r_norm
+    return True, max(r_norm, abs(d[iq]))
+
+
+@numba.njit(cache=True, nogil=True)
+def _delete_constraint(  # noqa: PLR0917 (compiled calls are positional)
+    r_mat: np.ndarray,
+    j_mat: np.ndarray,
+    active: np.ndarray,
+    u: np.ndarray,
+    iq: int,
+    qq: int,
+) -> None:  # pragma: no cover - compiled
+    """Drop the active row at position ``qq`` (of ``iq``), keeping ``R`` triangular.
+
+    Givens rotations restore ``R`` (and rotate ``J``'s columns with it).
+    Position ``iq`` (the row being added, with its multiplier) moves down
+    with the others.
+    """
+    n = j_mat.shape[0]
+    for i in range(qq, iq - 1):
+        active[i] = active[i + 1]
+        u[i] = u[i + 1]
+        for j in range(n):
+            r_mat[j, i] = r_mat[j, i + 1]
+    active[iq - 1] = active[iq]
+    u[iq - 1] = u[iq]
+    active[iq] = 0
+    u[iq] = 0.0
+    for j in range(iq):
+        r_mat[j, iq - 1] = 0.0
+    iq -= 1
+    for j in range(qq, iq):
+        cc = r_mat[j, j]
+        ss = r_mat[j + 1, j]
+        h = math.hypot(cc, ss)
+        if h == 0.0:
+            continue
+        cc /= h
+        ss /= h
+        r_mat[j + 1, j] = 0.0
+        if cc < 0.0:
+            r_mat[j, j] = -h
+            cc, ss = -cc, -ss
+        else:
+            r_mat[j, j] = h
+        xny = ss / (1.0 + cc)
+        for k in range(j + 1, iq):
+            t1 = r_mat[j, k]
+            t2 = r_mat[j + 1, k]
+            r_mat[j, k] = t1 * cc + t2 * ss
+            r_mat[j + 1, k] = xny * (t1 + r_mat[j, k]) - t2
+        for k in range(n):
+            t1 = j_mat[k, j]
+            t2 = j_mat[k, j + 1]
+            j_mat[k, j] = t1 * cc + t2 * ss
+            j_mat[k, j + 1] = xny * (j_mat[k, j] + t1) - t2
+
+
+@numba.njit(
+    "intp(float64[:, :], float64[:], float64[:], float64[:], float64[:], "
+    "float64[:], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def box_qp(  # noqa: PLR0917 (compiled calls are positional)
+    a_mat: np.ndarray,
+    b: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    desired: np.ndarray,
+    w: np.ndarray,
+    x_out: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    r"""``min 1/2 (x - d)^T W (x - d)`` s.t. ``lo <= x <= hi``, ``A x >= b``.
+
+    D. Goldfarb, A. Idnani, "A numerically stable dual method for solving
+    strictly convex quadratic programs", Math. Programming 27:1-33, 1983
+    (the method quadprog implements; the update steps follow L. Di Gaspero's
+    QuadProg++): start at the unconstrained minimiser ``x = d``, add the most
+    violated constraint, step in the primal and dual spaces, drop a
+    constraint whose multiplier would turn negative, until none is violated.
+    ``W = diag(w)``, so ``J = W^{-1/2}`` to begin with. A joint whose box is
+    a point (``hi == lo``) is fixed there and leaves the problem.
+
+    Args:
+        a_mat: Damper rows, (r, n).
+        b: Their bounds, (r,).
+        lo: Lower box, (n,).
+        hi: Upper box, (n,), ``>= lo``.
+        desired: ``d``, (n,).
+        w: Weights, (n,), > 0.
+        x_out: Output: the minimiser, (n,) (``lo`` for fixed joints).
+
+    Returns:
+        :data:`QP_OK`, :data:`QP_INFEASIBLE` or :data:`QP_DEGENERATE`.
+    """
+    n_all = desired.shape[0]
+    free = np.empty(n_all, dtype=np.intp)
+    n = 0
+    for j in range(n_all):
+        x_out[j] = lo[j]
+        if hi[j] > lo[j]:
+            free[n] = j
+            n += 1
+    r = b.shape[0]
+    m = 2 * n + r
+    normals = np.zeros((m, n))
+    bound = np.empty(m)
+    for i in range(n):
+        j = free[i]
+        normals[i, i] = 1.0
+        bound[i] = lo[j]
+        normals[n + i, i] = -1.0
+        bound[n + i] = -hi[j]
+    for k in range(r):
+        shift = 0.0
+        for j in range(n_all):
+            if not hi[j] > lo[j]:
+                shift += a_mat[k, j] * lo[j]
+        for i in range(n):
+            normals[2 * n + k, i] = a_mat[k, free[i]]
+        bound[2 * n + k] = b[k] - shift
+    x = np.empty(n)
+    j_mat = np.zeros((n, n))
+    for i in range(n):
+        j_mat[i, i] = 1.0 / math.sqrt(w[free[i]])
+        x[i] = desired[free[i]]
+    r_mat = np.zeros((n, n))
+    d = np.empty(n)
+    z = np.empty(n)
+    step = np.empty(n + 1)
+    u = np.zeros(n + 1)
+    act = np.zeros(n + 1, dtype=np.intp)
+    in_set = np.zeros(m, dtype=np.bool_)
+    s = np.empty(m)
+    iq = 0
+    r_norm = 1.0
+    for _ in range(10 * (m + 1)):
+        # Step 1: the most violated constraint not in the active set.
+        ip = -1
+        worst = -_QP_FEASIBLE_TOL
+        for i in range(m):
+            if in_set[i]:
+                continue
+            v = -bound[i]
+            for k in range(n):
+                v += normals[i, k] * x[k]
+            s[i] = v
+            if v < worst:
+                worst = v
+                ip = i
+        if ip < 0:
+            for i in range(n):
+                x_out[free[i]] = x[i]
+            return QP_OK
+        u[iq] = 0.0
+        act[iq] = ip
+        # Step 2: until constraint ip is added (full step) or dropped.
+        for _ in range(10 * (m + 1)):
+            for i in range(n):
+                acc = 0.0
+                for k in range(n):
+                    acc += j_mat[k, i] * normals[ip, k]
+                d[i] = acc
+            zz = 0.0
+            zn = 0.0
+            for k in range(n):
+                acc = 0.0
+                for i in range(iq, n):
+                    acc += j_mat[k, i] * d[i]
+                z[k] = acc
+                zz += acc * acc
+                zn += acc * normals[ip, k]
+            for i in range(iq - 1, -1, -1):
+                acc = d[i]
+                for j in range(i + 1, iq):
+                    acc -= r_mat[i, j] * step[j]
+                step[i] = acc / r_mat[i, i]
+            t1 = math.inf
+            drop = -1
+            for k in range(iq):
+                if step[k] > 0.0 and u[k] / step[k] < t1:
+                    t1 = u[k] / step[k]
+                    drop = k
+            t2 = -s[ip] / zn if zz > _QP_ZERO and zn > 0.0 else math.inf
+            t = min(t1, t2)
+            if t == math.inf:
+                return QP_INFEASIBLE
+            if t2 == math.inf:  # no primal step: a dual step, then drop
+                for k in range(iq):
+                    u[k] -= t * step[k]
+                u[iq] += t
+                in_set[act[drop]] = False
+                _delete_constraint(r_mat, j_mat, act, u, iq, drop)
+                iq -= 1
+                continue
+            for k in range(n):
+                x[k] += t * z[k]
+            for k in range(iq):
+                u[k] -= t * step[k]
+            u[iq] += t
+            if t2 <= t1:  # full step: ip joins the active set
+                ok, r_norm = _add_constraint(r_mat, j_mat, d, iq, r_norm)
+                if not ok:
+                    return QP_DEGENERATE
+                in_set[ip] = True
+                iq += 1
+                break
+            # Partial step: a multiplier reached zero; drop its constraint.
+            in_set[act[drop]] = False
+            _delete_constraint(r_mat, j_mat, act, u, iq, drop)
+            iq -= 1
+            v = -bound[ip]
+            for k in range(n):
+                v += normals[ip, k] * x[k]
+            s[ip] = v
+        else:
+            return QP_DEGENERATE
+    return QP_DEGENERATE
+
+
+FILTER_UNCHANGED = 0
+""":func:`layer_filter`: the command met everything and is returned as it is."""
+FILTER_CLIPPED = 1
+"""No damper in reach: the command clipped into the box."""
+FILTER_SOLVED = 2
+"""The QP with hard dampers solved."""
+FILTER_SLACK = 3
+"""The dampers could not all hold: the least-violating command (slack)."""
+FILTER_FALLBACK = 4
+"""The compiled solver reported a breakdown: solve again with quadprog."""
+FILTER_NONFINITE_COMMAND = 5
+"""The desired or the previous command is not finite."""
+FILTER_NONFINITE_Q = 6
+"""The joint positions are not finite."""
+
+JOINT_ROWS = (
+    "qd_max", "dqd", "dqd_inner", "q_mid", "q_free", "q_min", "q_max",
+    "joint_influence", "joint_gain", "weights",
+)  # fmt: skip
+"""The rows of :func:`layer_filter`'s ``joints`` table, in order."""
+SCALARS = (
+    "d_influence", "gain", "gain_d_safe", "joint_margin", "cap_distance",
+    "active_tol", "check_tol", "cap_top", "cap_floor", "cap_slope", "d_safe",
+    "slack_weight",
+)  # fmt: skip
+"""The entries of :func:`layer_filter`'s ``scalars``, in order."""
+
+
+@numba.njit(cache=True, nogil=True)
+def _residual(
+    a_mat: np.ndarray, b: np.ndarray, x: np.ndarray, active_tol: float
+) -> tuple[float, int]:  # pragma: no cover - compiled
+    """``min(A x - b)`` and how many rows are within ``active_tol`` of their bound."""
+    worst = math.inf
+    active = 0
+    for i in range(b.shape[0]):
+        acc = -b[i]
+        for j in range(x.shape[0]):
+            acc += a_mat[i, j] * x[j]
+        worst = min(worst, acc)
+        if acc <= active_tol:
+            active += 1
+    return worst, active
+
+
+@numba.njit(
+    "Tuple((intp, intp, float64, float64, float64))(float64[:], float64[:], "
+    "float64[:], float64[:], float64[:, :], float64[:], boolean[:], "
+    "float64[:, :], float64[:], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
+    q: np.ndarray,
+    desired: np.ndarray,
+    previous: np.ndarray,
+    d: np.ndarray,
+    gradient: np.ndarray,
+    drift: np.ndarray,
+    capped: np.ndarray,
+    joints: np.ndarray,
+    scalars: np.ndarray,
+    out: np.ndarray,
+) -> tuple[int, int, float, float, float]:  # pragma: no cover - compiled
+    r"""One cycle of :meth:`controller.safety.SafetyLayer.filter`, whole.
+
+    :func:`fast_check`; if the command fails it, :func:`layer_problem` and
+    :func:`box_qp` with hard dampers, the solution checked against the rows;
+    if they cannot all hold, the slack problem (``z = [qd; s]``, weights
+    ``[W, slack_weight]``, box ``[lo, hi] x [0, inf)``, rows ``A qd + s >=
+    b``).
+
+    Args:
+        q: Joint positions [rad], (n,).
+        desired: The strategy's command [rad/s], (n,).
+        previous: The previous command [rad/s], (n,).
+        d: Row distances [m], (P,).
+        gradient: Row gradients [m/rad], (P, n).
+        drift: Row drifts [m/s], (P,).
+        capped: Whether each row sets the speed cap, (P,).
+        joints: The per-joint constants, rows in :data:`JOINT_ROWS` order,
+            (10, n).
+        scalars: The layer's constants in :data:`SCALARS` order, (12,).
+        out: Output: the command [rad/s], (n,).
+
+    Returns:
+        ``(status, active, cap, d_min, slack_max)``: one of the ``FILTER_*``
+        codes; damper rows within ``active_tol`` of their bound; the speed cap
+        [rad/s]; the least row distance [m]; the largest damper violation
+        accepted [m/s or rad/s] (0 unless ``FILTER_SLACK``).
+    """
+    n = q.shape[0]
+    qd_max, dqd, dqd_inner = joints[0], joints[1], joints[2]
+    q_mid, q_free, q_min, q_max = joints[3], joints[4], joints[5], joints[6]
+    joint_influence, joint_gain, weights = joints[7], joints[8], joints[9]
+    d_influence, gain, gain_d_safe = scalars[0], scalars[1], scalars[2]
+    joint_margin, cap_distance, active_tol = scalars[3], scalars[4], scalars[5]
+    check_tol, cap_top, cap_floor = scalars[6], scalars[7], scalars[8]
+    cap_slope, d_safe, slack_weight = scalars[9], scalars[10], scalars[11]
+    ok, active, cap, d_min = fast_check(
+        q, desired, previous, d, gradient, drift, capped, qd_max, dqd,
+        d_influence, q_mid, q_free, q_min, q_max, joint_influence, joint_gain,
+        gain, gain_d_safe, joint_margin, cap_distance, active_tol, cap_top,
+        cap_floor, cap_slope, d_safe,
+    )  # fmt: skip
+    if ok:
+        for j in range(n):
+            out[j] = desired[j]
+        return FILTER_UNCHANGED, active, cap, d_min, 0.0
+    for j in range(n):
+        if not (math.isfinite(desired[j]) and math.isfinite(previous[j])):
+            return FILTER_NONFINITE_COMMAND, 0, cap, d_min, 0.0
+        if not math.isfinite(q[j]):
+            return FILTER_NONFINITE_Q, 0, cap, d_min, 0.0
+    v = np.empty(n)
+    for j in range(n):
+        v[j] = min(qd_max[j], cap)
+    size = d.shape[0] + 2 * n
+    a_all = np.empty((size, n))
+    b_all = np.empty(size)
+    lo = np.empty(n)
+    hi = np.empty(n)
+    count = layer_problem(
+        q, previous, d, gradient, drift, v, qd_max, dqd_inner, d_influence,
+        q_mid, q_free, q_min, q_max, joint_influence, joint_gain, gain,
+        gain_d_safe, joint_margin, a_all, b_all, lo, hi,
+    )  # fmt: skip
+    if count == 0:
+        for j in range(n):
+            out[j] = min(max(desired[j], lo[j]), hi[j])
+        return FILTER_CLIPPED, 0, cap, d_min, 0.0
+    a_mat = a_all[:count]
+    b = b_all[:count]
+    x = np.empty(n)
+    status = box_qp(a_mat, b, lo, hi, desired, weights, x)
+    if status == QP_DEGENERATE:
+        return FILTER_FALLBACK, 0, cap, d_min, 0.0
+    if status == QP_OK:
+        for j in range(n):
+            x[j] = min(max(x[j], lo[j]), hi[j])
+        worst, active = _residual(a_mat, b, x, active_tol)
+        if worst >= -check_tol:
+            for j in range(n):
+                out[j] = x[j]
+            return FILTER_SOLVED, active, cap, d_min, 0.0
+    # The least-violating command.
+    a_z = np.zeros((count, n + count))
+    lo_z = np.zeros(n + count)
+    hi_z = np.full(n + count, math.inf)
+    des_z = np.zeros(n + count)
+    w_z = np.full(n + count, slack_weight)
+    for i in range(count):
+        for j in range(n):
+            a_z[i, j] = a_mat[i, j]
+        a_z[i, n + i] = 1.0
+    for j in range(n):
+        lo_z[j], hi_z[j], des_z[j], w_z[j] = lo[j], hi[j], desired[j], weights[j]
+    z = np.empty(n + count)
+    if box_qp(a_z, b, lo_z, hi_z, des_z, w_z, z) != QP_OK:
+        return FILTER_FALLBACK, 0, cap, d_min, 0.0
+    for j in range(n):
+        x[j] = min(max(z[j], lo[j]), hi[j])
+        out[j] = x[j]
+    worst, active = _residual(a_mat, b, x, active_tol)
+    return FILTER_SLACK, active, cap, d_min, max(0.0, -worst)
+
+
 def main() -> int:
     """Compile (or load) every kernel: ``python -m controller.kernels``."""
     # The explicit signatures compile at import; importing is the work.
-    names = ", ".join(__all__)
+    names = ", ".join(name for name in __all__ if name.islower())
     sys.stdout.write(f"controller.kernels ready ({names})\n")
     return 0
 

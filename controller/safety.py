@@ -30,7 +30,8 @@ References:
       of 250 mm/s that the cap's floor is scaled from.
     * D. Goldfarb, A. Idnani, "A numerically stable dual method for solving
       strictly convex quadratic programs", Math. Programming 27:1-33, 1983,
-      doi:10.1007/BF02591962 (``quadprog``, the solver).
+      doi:10.1007/BF02591962: the solver (compiled, :func:`controller.kernels.box_qp`;
+      ``quadprog``, the same method, when it reports a breakdown).
 
 The rows: :class:`PairRows`
 ---------------------------
@@ -508,6 +509,8 @@ class SafetyLayer:
         infeasible_cycles: Cycles that needed slack.
         infeasible_episodes: Runs of consecutive infeasible cycles.
         capped_cycles: Cycles with a speed cap below ``max(qd_max)``.
+        solver_fallbacks: QPs the compiled solver handed to quadprog
+            (a numerically dependent row).
         slack_max: Largest slack accepted so far [m/s or rad/s].
 
     Raises:
@@ -588,15 +591,44 @@ class SafetyLayer:
         self._gain_d_safe = self._gain * p.d_safe
         self._q_mid: Vector = 0.5 * (self.q_min + self.q_max)
         self._q_free: Vector = 0.5 * (self.q_max - self.q_min) - self.joint_influence
-        self._qd_min: Vector = -self.qd_max
-        self._signs: Matrix = np.array([[-1.0], [1.0]])
         self._eye = np.eye(n)
         self._buffers: dict[int, tuple[Matrix, Vector]] = {}
+        # The constants of kernels.layer_filter, in its JOINT_ROWS and SCALARS
+        # order.
+        joint_rows = {
+            "qd_max": self.qd_max,
+            "dqd": self._dqd,
+            "dqd_inner": self._dqd_inner,
+            "q_mid": self._q_mid,
+            "q_free": self._q_free,
+            "q_min": self.q_min,
+            "q_max": self.q_max,
+            "joint_influence": self.joint_influence,
+            "joint_gain": self._joint_gain,
+            "weights": self._weights,
+        }
+        self._joints: Matrix = np.array([joint_rows[k] for k in kernels.JOINT_ROWS])
+        scalars = {
+            "d_influence": self.d_influence,
+            "gain": self._gain,
+            "gain_d_safe": self._gain_d_safe,
+            "joint_margin": p.joint_margin,
+            "cap_distance": p.cap_distance,
+            "active_tol": _ACTIVE_TOL,
+            "check_tol": _CHECK_TOL,
+            "cap_top": self._cap_top,
+            "cap_floor": self._cap_floor,
+            "cap_slope": self._cap_slope,
+            "d_safe": p.d_safe,
+            "slack_weight": p.slack_weight,
+        }
+        self._scalars: Vector = np.array([scalars[k] for k in kernels.SCALARS])
         self.cycles = 0
         self.modified_cycles = 0
         self.infeasible_cycles = 0
         self.infeasible_episodes = 0
         self.capped_cycles = 0
+        self.solver_fallbacks = 0
         self.slack_max = 0.0
         self._was_infeasible = False
 
@@ -613,38 +645,6 @@ class SafetyLayer:
         if d <= p.d_safe:
             return self._cap_floor
         return self._cap_floor + self._cap_slope * (d - p.d_safe)
-
-    def _problem(self, q: Vector, rows: PairRows) -> _Problem:
-        """Damper rows (3) and (4) in the form ``A qd >= b``."""
-        near = rows.d < self.d_influence
-        if near.all():
-            a_pairs, d, drift = rows.gradient, rows.d, rows.drift
-        else:
-            a_pairs, d, drift = rows.gradient[near], rows.d[near], rows.drift[near]
-        # -xi (d - d_s) / (d_i - d_s) - drift, with xi d_s / (d_i - d_s) folded.
-        b_pairs = self._gain_d_safe - self._gain * d - drift
-        # A joint is clear of its limits' dampers iff |q - mid| <= half range
-        # - rho_j (false for a non-finite q, which is refused below).
-        if (np.abs(q - self._q_mid) <= self._q_free).all():
-            return _Problem(a_pairs, b_pairs)
-        if not np.isfinite(q).all():
-            msg = "q must be finite"
-            raise ValueError(msg)
-        gain, margin = self._joint_gain, self.params.joint_margin
-        lower = q - self.q_min
-        upper = self.q_max - q
-        low = np.flatnonzero(lower < self.joint_influence)
-        high = np.flatnonzero(upper < self.joint_influence)
-        return _Problem(
-            np.concatenate([a_pairs, self._eye[low], -self._eye[high]], axis=0),
-            np.concatenate(
-                [
-                    b_pairs,
-                    -gain[low] * (lower[low] - margin),
-                    -gain[high] * (upper[high] - margin),
-                ]
-            ),
-        )
 
     # ------------------------------------------------------------ filter
     def filter(
@@ -685,63 +685,80 @@ class SafetyLayer:
         ):
             msg = f"q, qd_desired, qd_previous must be ({n},), rows (P, {n})"
             raise ValueError(msg)
-        # 1. Fast path, compiled: the cap, the guard's exact tests and every
-        # damper of _problem, tested without building the rows. Non-finite
-        # values fail every test (and q the joint test in _problem), so they
-        # are refused on the way to the solver.
-        p = self.params
-        ok, active, cap, d_min = kernels.fast_check(
+        # The whole filter compiled (kernels.layer_filter): the fast path (the
+        # cap, the guard's exact tests, every damper); else the box and the
+        # damper rows, the QP with hard dampers, else the least-violating
+        # command. Non-finite values fail every test of the fast path and are
+        # refused on the way to the solver.
+        qd: Vector = np.empty(n)
+        status, active, cap, d_min, slack_max = kernels.layer_filter(
             q_now, desired, previous, rows.d, rows.gradient, rows.drift,
-            rows.capped, self.qd_max, self._dqd, self.d_influence, self._q_mid,
-            self._q_free, self.q_min, self.q_max, self.joint_influence,
-            self._joint_gain, self._gain, self._gain_d_safe, p.joint_margin,
-            p.cap_distance, _ACTIVE_TOL, self._cap_top, self._cap_floor,
-            self._cap_slope, p.d_safe,
+            rows.capped, self._joints, self._scalars, qd,
         )  # fmt: skip
-        capped = cap < self._cap_top
-        if capped:
+        if cap < self._cap_top:
             self.capped_cycles += 1
-        if ok:
+        if status == kernels.FILTER_UNCHANGED:
             self._was_infeasible = False
-            return SafetyResult(desired.copy(), False, False, 0.0, active, cap, d_min)
-        v = np.minimum(self.qd_max, cap) if capped else self.qd_max
-        a_mat, b = problem = self._problem(q_now, rows)
-        if not (np.isfinite(desired).all() and np.isfinite(previous).all()):
+            return SafetyResult(qd, False, False, 0.0, active, cap, d_min)
+        if status == kernels.FILTER_NONFINITE_COMMAND:
             msg = "qd_desired and qd_previous must be finite"
             raise ValueError(msg)
-        previous = np.minimum(np.maximum(previous, self._qd_min), self.qd_max)
+        if status == kernels.FILTER_NONFINITE_Q:
+            msg = "q must be finite"
+            raise ValueError(msg)
         self.modified_cycles += 1
-        # The box (2): [-v, v] clipped into the acceleration window, both
-        # ends in one (2, n) array.
-        box = np.minimum(
-            np.maximum(self._signs * v, previous - self._dqd_inner),
-            previous + self._dqd_inner,
-        )
-        lo, hi = box[0], box[1]
-        if not b.size:
-            # Only the box: the W-weighted projection is the clip.
-            qd = np.minimum(np.maximum(desired, lo), hi)
-            self._was_infeasible = False
-            return SafetyResult(qd, True, False, 0.0, 0, cap, d_min)
-        hard = self._solve_hard(desired, lo, hi, problem)
+        if status == kernels.FILTER_FALLBACK:
+            self.solver_fallbacks += 1
+            qd, infeasible, slack_max, active = self._filter_quadprog(
+                q_now, desired, previous, rows, cap
+            )
+        else:
+            infeasible = status == kernels.FILTER_SLACK
+        if infeasible:
+            self.infeasible_cycles += 1
+            if not self._was_infeasible:
+                self.infeasible_episodes += 1
+            self.slack_max = max(self.slack_max, slack_max)
+        self._was_infeasible = infeasible
+        return SafetyResult(qd, True, infeasible, slack_max, active, cap, d_min)
+
+    def _filter_quadprog(
+        self, q: Vector, desired: Vector, previous: Vector, rows: PairRows, cap: float
+    ) -> tuple[Vector, bool, float, int]:
+        """The QP part of :meth:`filter` by quadprog (the compiled solver broke down).
+
+        Returns:
+            ``(qd, infeasible, slack_max, active)``.
+        """
+        n = self.n
+        v = np.minimum(self.qd_max, cap)
+        size = rows.d.shape[0] + 2 * n
+        a_all = np.empty((size, n))
+        b_all = np.empty(size)
+        lo = np.empty(n)
+        hi = np.empty(n)
+        count = kernels.layer_problem(
+            q, previous, rows.d, rows.gradient, rows.drift, v, self.qd_max,
+            self._dqd_inner, self.d_influence, self._q_mid, self._q_free,
+            self.q_min, self.q_max, self.joint_influence, self._joint_gain,
+            self._gain, self._gain_d_safe, self.params.joint_margin, a_all,
+            b_all, lo, hi,
+        )  # fmt: skip
+        a_mat, b = problem = _Problem(a_all[:count], b_all[:count])
+        if not count:
+            return np.minimum(np.maximum(desired, lo), hi), False, 0.0, 0
+        hard = self._solve_hard_quadprog(desired, lo, hi, problem)
         if hard is not None:
             residual = a_mat @ hard - b
             # quadprog reports inconsistency by raising; its solutions are
             # checked all the same, so a breakdown cannot pass as feasible.
             if float(residual.min()) >= -_CHECK_TOL:
-                self._was_infeasible = False
                 active = int(np.count_nonzero(residual <= _ACTIVE_TOL))
-                return SafetyResult(hard, True, False, 0.0, active, cap, d_min)
-        qd = self._solve_slack(desired, lo, hi, problem)
+                return hard, False, 0.0, active
+        qd = self._solve_slack_quadprog(desired, lo, hi, problem)
         residual = a_mat @ qd - b
-        self.infeasible_cycles += 1
-        if not self._was_infeasible:
-            self.infeasible_episodes += 1
-        self._was_infeasible = True
-        slack_max = max(0.0, -float(residual.min()))
-        self.slack_max = max(self.slack_max, slack_max)
         active = int(np.count_nonzero(residual <= _ACTIVE_TOL))
-        return SafetyResult(qd, True, True, slack_max, active, cap, d_min)
+        return qd, True, max(0.0, -float(residual.min())), active
 
     def _constraints(self, k: int, r: int) -> tuple[Matrix, Vector]:
         """``C^T`` (2k + r, k) with the box rows ``[I; -I]`` in place, and ``c``.
@@ -775,10 +792,10 @@ class SafetyLayer:
         fixed = ~free
         return free, problem.A[:, free], problem.b - problem.A[:, fixed] @ lo[fixed]
 
-    def _solve_hard(
+    def _solve_hard_quadprog(
         self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
     ) -> Vector | None:
-        """(1)-(4) with hard dampers; ``None`` if quadprog finds them inconsistent."""
+        """(1)-(4) with hard dampers by quadprog; ``None`` if they are inconsistent."""
         reduced = self._reduced(desired, lo, hi, problem)
         if reduced is None:
             return lo.copy()
@@ -820,10 +837,10 @@ class SafetyLayer:
         x[free] = x_f
         return x
 
-    def _solve_slack(
+    def _solve_slack_quadprog(
         self, desired: Vector, lo: Vector, hi: Vector, problem: _Problem
     ) -> Vector:
-        """The least-violating command: slack ``s >= 0`` on every damper row."""
+        """The least-violating command by quadprog: slack ``s >= 0`` on every row."""
         x = np.minimum(np.maximum(desired, lo), hi)
         reduced = self._reduced(desired, lo, hi, problem)
         if reduced is None:
@@ -859,5 +876,6 @@ class SafetyLayer:
             "safety_infeasible_cycles": self.infeasible_cycles,
             "safety_infeasible_episodes": self.infeasible_episodes,
             "safety_capped_cycles": self.capped_cycles,
+            "safety_solver_fallbacks": self.solver_fallbacks,
             "safety_slack_max": self.slack_max,
         }

@@ -299,8 +299,11 @@ def test_loop_under_udp_loss_counts_lost_commands(tmp_path: Path) -> None:
 
 def test_loop_command_stall_trips_the_watchdog_and_brakes(tmp_path: Path) -> None:
     # Commands only: the controller still gets every state, so cycles.npz
-    # shows the robot braking. 5 s after the proxy starts is ~2 s into case 2.
-    s = _loop(tmp_path, "tcp", "--stall-ms", "up:300", "--stall-at-s", "up:5")
+    # shows the robot braking. The proxy's clock starts with the proxy; the
+    # scenario starts when the start gate opens, once the controller has
+    # loaded (2.5-4 s later here), so 7 s on the proxy's clock is 2.5-4 s
+    # into case 2: inside the window below for any load time from 2 to 6 s.
+    s = _loop(tmp_path, "tcp", "--stall-ms", "up:300", "--stall-at-s", "up:7")
     _assert_safe_end(s)
     assert s["watchdog_trips"] >= 1
     up = s["proxy"]["directions"]["up"]

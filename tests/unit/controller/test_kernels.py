@@ -3,7 +3,8 @@
 :mod:`controller.kernels` computes, in loops, what the numpy code of
 :mod:`controller.geometry` and :mod:`controller.self_collision` computes in
 array operations; here both run on random arms and scenes (spheres, capsules
-and boxes, near and far) and must agree to rounding.
+and boxes, near and far) and must agree to rounding. Its QP solver must give
+quadprog's answers (the same method) on random box-and-row problems.
 """
 
 from __future__ import annotations
@@ -12,9 +13,11 @@ import math
 from functools import lru_cache
 
 import numpy as np
+import quadprog
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
+from controller import kernels
 from controller.geometry import DistanceScene, compute_scene
 from controller.model import RobotModel
 from controller.safety import (
@@ -284,3 +287,89 @@ def test_a_non_finite_command_never_takes_the_fast_path() -> None:
         assert "finite" in str(exc)
     else:
         raise AssertionError("a NaN command was let through")
+
+
+def _quadprog_reference(
+    a_mat: Array, b: Array, lo: Array, hi: Array, *, desired: Array, w: Array
+) -> Array | None:
+    """The same QP by quadprog (fixed joints moved out); None if inconsistent."""
+    free = hi > lo
+    if not free.any():
+        return (
+            lo.copy() if not b.size or float((a_mat @ lo - b).min()) >= -1e-12 else None
+        )
+    k = int(free.sum())
+    rows = a_mat[:, free]
+    bound = b - a_mat[:, ~free] @ lo[~free]
+    c_t = np.concatenate([np.eye(k), -np.eye(k), rows]).T
+    c = np.concatenate([lo[free], -hi[free], bound])
+    try:
+        solution = quadprog.solve_qp(
+            np.diag(w[free]), w[free] * desired[free], c_t, c, 0
+        )[0]
+    except ValueError:
+        return None
+    x: Array = lo.copy()
+    x[free] = solution
+    return x
+
+
+@settings(max_examples=400, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 7), st.integers(0, 20))
+def test_the_compiled_qp_agrees_with_quadprog(seed: int, n: int, r: int) -> None:
+    rng = np.random.default_rng(seed)
+    a_mat = rng.normal(size=(r, n)) * rng.uniform(0.01, 1.0)
+    if r >= 2 and rng.random() < 0.3:  # two parallel rows, as two pairs on one link
+        a_mat[1] = a_mat[0] * rng.uniform(0.5, 2.0)
+    b = rng.normal(size=r) * rng.uniform(0.0, 1.0)
+    lo = -rng.uniform(0.1, 3.0, size=n)
+    hi = rng.uniform(0.1, 3.0, size=n)
+    if rng.random() < 0.2:  # a joint decelerating at its bound: box a point
+        j = int(rng.integers(n))
+        hi[j] = lo[j]
+    desired = rng.normal(size=n) * 2.0
+    w = rng.uniform(0.5, 2.0, size=n) if rng.random() < 0.5 else np.ones(n)
+    x = np.empty(n)
+    status = kernels.box_qp(a_mat, b, lo, hi, desired, w, x)
+    want = _quadprog_reference(a_mat, b, lo, hi, desired=desired, w=w)
+    assert status != kernels.QP_DEGENERATE
+    if status == kernels.QP_INFEASIBLE:
+        assert want is None or (r and float((a_mat @ want - b).min()) < -1e-9)
+        return
+    assert want is not None
+    np.testing.assert_allclose(x, want, rtol=0, atol=1e-9)
+    assert np.all(x >= lo - 1e-12) and np.all(x <= hi + 1e-12)
+    if r:
+        assert float((a_mat @ x - b).min()) >= -1e-9
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(ROBOTS), st.integers(0, 2**32 - 1), st.booleans())
+def test_the_quadprog_fallback_gives_the_compiled_filters_command(
+    name: str, seed: int, closing: bool
+) -> None:
+    """The path taken when the compiled solver breaks down solves the same QP."""
+    desc = get_description(name)
+    rng = np.random.default_rng(seed)
+    model = _model(name)
+    q = _random_q(name, rng)
+    model.update(q)
+    layer = SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT)
+    obstacles = _obstacles(model, rng, 4)
+    scene = compute_scene(model, obstacles)
+    rows, _ = layer_rows(scene, layer.d_influence, _self_collision(name))
+    qd_max = np.array(desc.qd_max)
+    desired = rng.uniform(-qd_max, qd_max)
+    if closing and rows.d.size:  # into the obstacles: the dampers bind
+        push = -rows.gradient.sum(axis=0)
+        desired = push / max(float(np.abs(push).max()), 1e-9) * qd_max * 0.9
+    previous = desired * rng.uniform(0.0, 1.0)
+    result = layer.filter(q, desired, previous, rows)
+    if not result.modified:
+        return
+    qd, infeasible, slack_max, _ = layer._filter_quadprog(
+        q, desired, previous, rows, result.speed_cap
+    )
+    assert infeasible == result.infeasible
+    np.testing.assert_allclose(qd, result.qd, rtol=0, atol=1e-7)
+    assert abs(slack_max - result.slack_max) <= 1e-7
