@@ -426,9 +426,68 @@ def _overview(rows: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _cell(block: Sequence[dict[str, Any]]) -> str:
+    """One grid cell: the worst clearance [mm] and marks, over the runs given.
+
+    ``✗`` at least one run touched (an obstacle, itself or the other arm),
+    ``✓`` every run reached the goal, ``b`` a run that missed it reported the
+    task blocked; several runs: ``goals/runs`` instead of ``✓``.
+    """
+    if not block:
+        return ""
+    clearance = _worst([r["min_clearance_m"] for r in block], min)
+    touched = any(int(r["contacts"] or 0) + int(r["self_contacts"] or 0) for r in block)
+    goals = sum(bool(r["goal_reached"]) for r in block)
+    said = any(not r["goal_reached"] and r.get("blocked_episodes") for r in block)
+    text = _fmt(clearance, 1e3, 0)
+    if touched:
+        text += " ✗"
+    if len(block) == 1:
+        text += " ✓" if goals else ""
+    else:
+        text += f" {goals}/{len(block)}"
+    return text + (" b" if said else "")
+
+
+def _grid(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Scenario by strategy, layer on / off side by side (every mode and rep).
+
+    A cell reads ``on / off``: each the worst ground-truth clearance in mm
+    (for ``self_collision`` too: the obstacle clearance; ``✗`` includes self
+    contacts), then the marks of :func:`_cell`.
+    """
+    strategies = list(dict.fromkeys(r["strategy"] for r in rows))
+    lines = [
+        "| scenario (robot) | " + " | ".join(f"`{s}`" for s in strategies) + " |",
+        "|---|" + "---|" * len(strategies),
+    ]
+    for scenario in dict.fromkeys(r["scenario"] for r in rows):
+        block = [r for r in rows if r["scenario"] == scenario]
+        cells = []
+        for strategy in strategies:
+            mine = [r for r in block if r["strategy"] == strategy]
+            on = _cell([r for r in mine if bool(r.get("safety", True))])
+            off = _cell([r for r in mine if not bool(r.get("safety", True))])
+            cells.append(f"{on} / {off}" if off else on)
+        name = scenario.removeprefix(CELL_PREFIX)
+        lines.append(f"| {name} ({block[0]['robot']}) | " + " | ".join(cells) + " |")
+    return lines
+
+
 def write_markdown(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """``compare.md``: the overview, then a table per scenario (a row per run)."""
-    lines = ["# Strategy comparison", "", "## Overview", "", *_overview(rows), ""]
+    """``compare.md``: the overview, the grid, then a table per scenario."""
+    lines = [
+        "# Strategy comparison",
+        "",
+        "## Overview",
+        "",
+        *_overview(rows),
+        "",
+        "## Scenario by strategy (layer on / off)",
+        "",
+        *_grid(rows),
+        "",
+    ]
     for scenario in dict.fromkeys(r["scenario"] for r in rows):
         block = [r for r in rows if r["scenario"] == scenario]
         lines += [

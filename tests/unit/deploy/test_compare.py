@@ -105,6 +105,9 @@ def test_markdown_and_plots_are_written(tmp_path: Path) -> None:
     assert "| s | off | 1 | 1 | 2 | 0/1 | 0 | 1 | 80.0 | 0.40 |" in text
     assert "| s | I | on | 1 | 80.0 | 0.0 | 0 | 30.0 / 0 | yes | 0.0 | 4.50 |" in text
     assert "| s | I | on | 1 | 80.0 | 0.0 | 0 | 30.0 / 0 | no | 1.5 |" in text
+    # The grid: layer on (two runs, one goal, one blocked) / off (touched).
+    assert "| scenario (robot) | `s` |" in text
+    assert "| case2 (ur5e) | 80 1/2 b / 80 ✗ |" in text
     paths = write_plots([row], tmp_path)
     assert [p.name for p in paths] == [
         "clearance.png",
