@@ -71,15 +71,6 @@ _NOT_ALONG_X = 0.9
 _TINY_DENOMINATOR = 1e-30
 """As :func:`controller.geometry.segment_parameters`."""
 
-_f8 = numba.float64
-_i8 = numba.intp
-_b1 = numba.boolean
-# Any layout: the inputs are often views (the scene's and the model's arrays).
-_F1 = _f8[:]
-_F2 = _f8[:, :]
-_I1 = _i8[:]
-_B1 = _b1[:]
-
 
 @numba.njit(cache=True, nogil=True)
 def _rate_row(  # noqa: PLR0917 (compiled: scalars, not a 3-vector object)
@@ -122,7 +113,10 @@ def _perpendicular(ax: float, ay: float, az: float) -> tuple[float, float, float
 
 
 _OUT = "float64[:], float64[:, :], float64[:], intp[:], intp[:], boolean[:]"
-"""The rows' outputs: distance, gradient, drift, obstacle id, capsule, capped."""
+"""The rows' outputs: distance, gradient, drift, obstacle id, capsule, capped.
+
+Array types in the signatures are of any layout (``[:]``): the inputs are
+often views of the scene's and the model's arrays."""
 
 
 @numba.njit(
