@@ -12,9 +12,9 @@ inner loops are compiled"). What is here:
   :func:`controller.self_collision.distance_gradient_rows`, and of
   :class:`controller.self_collision.SelfDistanceScene`; the unit tests hold
   them to those numpy forms to 1e-12 (``tests/unit/controller/test_kernels.py``).
-* :func:`fast_check`: whether the strategy's command already meets every
-  constraint (the common cycle), and :func:`layer_problem`: the QP's box and
-  rows when it does not.
+* :func:`layer_problem`: the QP's box and damper rows, the one definition of
+  the layer's constraints; :func:`layer_filter` first tests the strategy's
+  command against them (the common cycle: it already meets them all).
 * :func:`box_qp`: the QP itself, Goldfarb and Idnani's dual active-set method
   (quadprog's), held to quadprog's answers by the tests; quadprog stays the
   fallback when it reports a numerical breakdown.
@@ -56,7 +56,6 @@ __all__ = [
     "QP_OK",
     "SCALARS",
     "box_qp",
-    "fast_check",
     "layer_filter",
     "layer_problem",
     "obstacle_rows",
@@ -341,132 +340,34 @@ def self_pairs(  # noqa: PLR0917 (compiled calls are positional)
     return count, d_min
 
 
-@numba.njit(
-    "Tuple((boolean, intp, float64, float64))(float64[:], float64[:], "
-    "float64[:], float64[:], float64[:, :], float64[:], boolean[:], float64[:], "
-    "float64[:], float64, float64[:], float64[:], float64[:], float64[:], "
-    "float64[:], float64[:], float64, float64, float64, float64, float64, "
-    "float64, float64, float64, float64)",
-    cache=True,
-    nogil=True,
-)
-def fast_check(  # noqa: PLR0917 (compiled calls are positional)
-    q: np.ndarray,
-    desired: np.ndarray,
-    previous: np.ndarray,
+@numba.njit(cache=True, nogil=True)
+def _cap_and_d_min(  # noqa: PLR0917 (compiled calls are positional)
     d: np.ndarray,
-    gradient: np.ndarray,
-    drift: np.ndarray,
     capped: np.ndarray,
-    qd_max: np.ndarray,
-    dqd: np.ndarray,
-    d_influence: float,
-    q_mid: np.ndarray,
-    q_free: np.ndarray,
-    q_min: np.ndarray,
-    q_max: np.ndarray,
-    joint_influence: np.ndarray,
-    joint_gain: np.ndarray,
-    gain: float,
-    gain_d_safe: float,
-    joint_margin: float,
     cap_distance: float,
-    active_tol: float,
     cap_top: float,
     cap_floor: float,
     cap_slope: float,
     d_safe: float,
-) -> tuple[bool, int, float, float]:  # pragma: no cover - compiled
-    r"""The speed cap, and whether ``desired`` already meets every constraint.
+) -> tuple[float, float]:  # pragma: no cover - compiled
+    """The speed cap [rad/s] from the ``capped`` rows, and the least row distance [m].
 
-    The cap (:meth:`controller.safety.SafetyLayer.speed_cap`) from the least
-    distance of the ``capped`` rows; then the guard's tests (``|qd_j| <=
-    min(qd_max_j, cap)``, ``|qd_j - previous_j| / dqd_j <= 1``), every pair
-    damper with ``d < d_influence`` (``gradient qd - (gain d_s - gain d -
-    drift) >= 0``) and every joint damper within ``rho_j`` of a limit
-    (``+-qd_j + xi_j / (rho_j - rho_s) (m_j - rho_s) >= 0``): the fast path
-    of :meth:`controller.safety.SafetyLayer.filter`, with the rows and bounds
-    of its ``_problem``. A non-finite value fails a test.
-
-    Args:
-        q: Joint positions [rad], (n,).
-        desired: The strategy's command [rad/s], (n,).
-        previous: The previous command [rad/s], (n,).
-        d: Row distances [m], (P,).
-        gradient: Row gradients [m/rad], (P, n).
-        drift: Row drifts [m/s], (P,).
-        capped: Whether each row sets the cap, (P,).
-        qd_max: Joint speed limits [rad/s], (n,).
-        dqd: The acceleration window per cycle [rad/s], (n,).
-        d_influence: Rows at or beyond this [m] carry no damper.
-        q_mid: Mid-range of each joint [rad], (n,).
-        q_free: Half range less ``rho_j`` [rad], (n,).
-        q_min: Lower joint limits [rad], (n,).
-        q_max: Upper joint limits [rad], (n,).
-        joint_influence: ``rho_j`` [rad], (n,).
-        joint_gain: ``xi_j / (rho_j - rho_s)`` [1/s], (n,).
-        gain: ``xi / (d_i - d_s)`` [1/s].
-        gain_d_safe: ``gain d_s`` [m/s].
-        joint_margin: ``rho_s`` [rad].
-        cap_distance: Beyond this [m] no cap (``cap_top``).
-        active_tol: A damper within this of its bound is active.
-        cap_top: ``max(qd_max)`` [rad/s].
-        cap_floor: The cap at ``d_s`` [rad/s].
-        cap_slope: Its growth per metre [rad/s/m].
-        d_safe: ``d_s`` [m].
-
-    Returns:
-        ``(ok, active, cap, d_min)``: all met; damper rows within
-        ``active_tol`` of their bound (when ``ok``); the cap [rad/s]; the least
-        row distance [m] (``inf`` without rows).
+    As :meth:`controller.safety.SafetyLayer.speed_cap`, branch for branch (its
+    exact values); ``d_min`` is ``inf`` without rows.
     """
-    n = desired.shape[0]
     d_min = math.inf
     d_capped = math.inf
     for i in range(d.shape[0]):
         d_min = min(d_min, d[i])
         if capped[i]:
             d_capped = min(d_capped, d[i])
-    # As SafetyLayer.speed_cap, branch for branch (its exact values).
     if d_capped >= cap_distance:
         cap = cap_top
     elif d_capped <= d_safe:
         cap = cap_floor
     else:
         cap = cap_floor + cap_slope * (d_capped - d_safe)
-    for j in range(n):
-        # "not <=" so that a NaN fails.
-        if not abs(desired[j]) <= min(qd_max[j], cap):
-            return False, 0, cap, d_min
-        if not abs(desired[j] - previous[j]) / dqd[j] <= 1.0:
-            return False, 0, cap, d_min
-    active = 0
-    for i in range(d.shape[0]):
-        if not d[i] < d_influence:
-            continue
-        rate = 0.0
-        for j in range(n):
-            rate += gradient[i, j] * desired[j]
-        margin = rate - (gain_d_safe - gain * d[i] - drift[i])
-        if not margin >= 0.0:
-            return False, 0, cap, d_min
-        if margin <= active_tol:
-            active += 1
-    for j in range(n):
-        if abs(q[j] - q_mid[j]) <= q_free[j]:
-            continue
-        lower = q[j] - q_min[j]
-        upper = q_max[j] - q[j]
-        if not (math.isfinite(lower) and math.isfinite(upper)):
-            return False, 0, cap, d_min
-        for side, room in ((1.0, lower), (-1.0, upper)):
-            if room < joint_influence[j]:
-                margin = side * desired[j] + joint_gain[j] * (room - joint_margin)
-                if not margin >= 0.0:
-                    return False, 0, cap, d_min
-                if margin <= active_tol:
-                    active += 1
-    return True, active, cap, d_min
+    return cap, d_min
 
 
 @numba.njit(
@@ -868,9 +769,10 @@ def _residual(
     worst = math.inf
     active = 0
     for i in range(b.shape[0]):
-        acc = -b[i]
+        acc = 0.0
         for j in range(x.shape[0]):
             acc += a_mat[i, j] * x[j]
+        acc -= b[i]
         worst = min(worst, acc)
         if acc <= active_tol:
             active += 1
@@ -898,8 +800,11 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
 ) -> tuple[int, int, float, float, float]:  # pragma: no cover - compiled
     r"""One cycle of :meth:`controller.safety.SafetyLayer.filter`, whole.
 
-    :func:`fast_check`; if the command fails it, :func:`layer_problem` and
-    :func:`box_qp` with hard dampers, the solution checked against the rows;
+    The speed cap; :func:`layer_problem`'s box and rows; if the command passes
+    the guard's tests (``|qd_j| <= min(qd_max_j, cap)``, ``|qd_j -
+    previous_j| / dqd_j <= 1``) and meets every row, it is returned as it is
+    (the fast path); else :func:`box_qp` with hard dampers, the solution
+    checked against the rows;
     if they cannot all hold, the slack problem (``z = [qd; s]``, weights
     ``[W, slack_weight]``, box ``[lo, hi] x [0, inf)``, rows ``A qd + s >=
     b``).
@@ -931,16 +836,18 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
     joint_margin, cap_distance, active_tol = scalars[3], scalars[4], scalars[5]
     check_tol, cap_top, cap_floor = scalars[6], scalars[7], scalars[8]
     cap_slope, d_safe, slack_weight = scalars[9], scalars[10], scalars[11]
-    ok, active, cap, d_min = fast_check(
-        q, desired, previous, d, gradient, drift, capped, qd_max, dqd,
-        d_influence, q_mid, q_free, q_min, q_max, joint_influence, joint_gain,
-        gain, gain_d_safe, joint_margin, cap_distance, active_tol, cap_top,
-        cap_floor, cap_slope, d_safe,
-    )  # fmt: skip
-    if ok:
-        for j in range(n):
-            out[j] = desired[j]
-        return FILTER_UNCHANGED, active, cap, d_min, 0.0
+    cap, d_min = _cap_and_d_min(
+        d, capped, cap_distance, cap_top, cap_floor, cap_slope, d_safe
+    )
+    # The guard's exact tests ("not <=" so that a NaN fails).
+    within = True
+    for j in range(n):
+        if not (
+            abs(desired[j]) <= min(qd_max[j], cap)
+            and abs(desired[j] - previous[j]) / dqd[j] <= 1.0
+        ):
+            within = False
+            break
     for j in range(n):
         if not (math.isfinite(desired[j]) and math.isfinite(previous[j])):
             return FILTER_NONFINITE_COMMAND, 0, cap, d_min, 0.0
@@ -959,12 +866,19 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
         q_mid, q_free, q_min, q_max, joint_influence, joint_gain, gain,
         gain_d_safe, joint_margin, a_all, b_all, lo, hi,
     )  # fmt: skip
+    a_mat = a_all[:count]
+    b = b_all[:count]
+    if within:
+        # The fast path: every damper already holds; the command goes as it is.
+        worst, active = _residual(a_mat, b, desired, active_tol)
+        if worst >= 0.0:
+            for j in range(n):
+                out[j] = desired[j]
+            return FILTER_UNCHANGED, active, cap, d_min, 0.0
     if count == 0:
         for j in range(n):
             out[j] = min(max(desired[j], lo[j]), hi[j])
         return FILTER_CLIPPED, 0, cap, d_min, 0.0
-    a_mat = a_all[:count]
-    b = b_all[:count]
     x = np.empty(n)
     status = box_qp(a_mat, b, lo, hi, desired, weights, x)
     if status == QP_DEGENERATE:
