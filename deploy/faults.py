@@ -57,10 +57,11 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-STALL_AT_S: Final = 7.0
+STALL_AT_S: Final = 6.0
 """When the one long stall starts [s after the proxy is ready]: the scenario
 starts when the launcher's start gate opens, once the controller has loaded
-(2.5-4 s after the proxy on the 2-core VM), so this is 2.5-4 s into case 2."""
+(2.6-4.4 s after the proxy on the 2-core VM), so this is 1.6-3.4 s into
+case 2."""
 UR5E: Final = get_description("ur5e")
 
 

@@ -301,9 +301,9 @@ def test_loop_command_stall_trips_the_watchdog_and_brakes(tmp_path: Path) -> Non
     # Commands only: the controller still gets every state, so cycles.npz
     # shows the robot braking. The proxy's clock starts with the proxy; the
     # scenario starts when the start gate opens, once the controller has
-    # loaded (2.5-4 s later here), so 7 s on the proxy's clock is 2.5-4 s
-    # into case 2: inside the window below for any load time from 2 to 6 s.
-    s = _loop(tmp_path, "tcp", "--stall-ms", "up:300", "--stall-at-s", "up:7")
+    # loaded: 2.6 s and 4.4 s later in two clean-clone runs, so 6 s on the
+    # proxy's clock is 1.6-3.4 s into case 2, inside the window below.
+    s = _loop(tmp_path, "tcp", "--stall-ms", "up:300", "--stall-at-s", "up:6")
     _assert_safe_end(s)
     assert s["watchdog_trips"] >= 1
     up = s["proxy"]["directions"]["up"]
