@@ -187,7 +187,9 @@ def run(
 
     Returns:
         The summary: scenes published, overruns, skipped slots, achieved rate
-        [Hz], duration [s], queries answered, CPU time of the process [s].
+        [Hz], duration [s], queries answered, CPU time of the process [s],
+        and ``zenoh_closed``: False when closing the session wedged and was
+        left behind (the caller should then exit without waiting on zenoh).
 
     Raises:
         protocol.world.scenario_file.ScenarioError: The scenario does not load.
@@ -303,7 +305,7 @@ def run(
                     "subscribed" if link.matched else "no subscriber",
                 )
     finally:
-        link.close()
+        closed = link.close()
         signals.close()
     elapsed_s = (last_ns - first_ns) / _NS_PER_S
     cpu_s = time.process_time() - cpu_start_s
@@ -318,6 +320,7 @@ def run(
         "elapsed_s": elapsed_s,
         "queries": link.queries,
         "cpu_s": cpu_s,
+        "zenoh_closed": closed,
     }
     log.info(
         "summary: %d scenes published in %.3f s (%.2f Hz achieved, target %g Hz), "

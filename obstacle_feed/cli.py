@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 from collections.abc import Sequence
@@ -131,11 +132,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         config = load_config(args.config, overrides, sets=args.set)
         enter_realtime(config.rt_priority, log)
-        app.run(config, gate=_start_gate(args.start_at_ns))
+        summary = app.run(config, gate=_start_gate(args.start_at_ns))
     except (ConfigError, ScenarioError) as exc:
         log.error("%s", exc)
         return EXIT_USAGE
     except FeedError as exc:
         log.error("%s", exc)
         return EXIT_ERROR
+    if not summary["zenoh_closed"]:
+        # A zenoh thread is stuck (logged with the stacks): interpreter
+        # shutdown would wait on it; the scenes were all sent, so end here.
+        logging.shutdown()
+        os._exit(EXIT_OK)
     return EXIT_OK

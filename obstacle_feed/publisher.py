@@ -15,13 +15,19 @@ opens one session and declares, all under ``swerve/<cell>/obstacles/``:
 
 :meth:`ScenePublisher.close` undeclares them in the reverse order (token
 first, so that "the feed is gone" is announced before the last scene) and
-closes the session.
+closes the session, within :data:`CLOSE_TIMEOUT_S`: once, beside two CPU hogs,
+the feed hung in it after SIGTERM until the launcher killed it 10 s later, so a
+wedged zenoh runtime is now logged (with every Python thread's stack) and left
+behind rather than waited for (:func:`finish_within`).
 """
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import re
+import sys
+import threading
 from collections.abc import Callable, Sequence
 from typing import Any, Final
 
@@ -30,11 +36,55 @@ import zenoh
 from obstacle_feed.errors import FeedError, ListenError
 from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
 
-__all__ = ["ScenePublisher", "open_error"]
+__all__ = ["CLOSE_TIMEOUT_S", "ScenePublisher", "finish_within", "open_error"]
 
 log = logging.getLogger(__name__)
 
 _OS_REASON: Final = re.compile(r"([A-Za-z][^\[\]:]*?\(os error \d+\))")
+
+CLOSE_TIMEOUT_S: Final = 3.0
+"""How long :meth:`ScenePublisher.close` waits for zenoh [s]: a healthy close
+takes milliseconds; the launcher's SIGTERM grace is 10 s."""
+
+
+def finish_within(action: Callable[[], None], timeout_s: float, what: str) -> bool:
+    """Run ``action`` on a daemon thread; give up on it after ``timeout_s``.
+
+    Args:
+        action: The blocking call (it must not need the calling thread).
+        timeout_s: How long to wait for it [s].
+        what: What it does, for the log ("closing the zenoh session").
+
+    Returns:
+        True when it returned (an exception it raised is logged); False when it
+        was still running at ``timeout_s``: then every Python thread's stack
+        is written to stderr, and the caller should end the process without
+        waiting for that thread (``os._exit``), as interpreter shutdown
+        would.
+    """
+    failure: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            action()
+        except Exception as exc:  # logged below, on the caller's thread
+            failure.append(exc)
+
+    worker = threading.Thread(target=run, name=what, daemon=True)
+    worker.start()
+    worker.join(timeout_s)
+    if worker.is_alive():
+        log.error(
+            "%s did not finish within %g s: leaving it behind; the stacks of "
+            "every thread follow",
+            what,
+            timeout_s,
+        )
+        faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+        return False
+    if failure:
+        log.warning("%s failed: %s", what, failure[0])
+    return True
 
 
 def open_error(exc: Exception, listen: Sequence[str]) -> FeedError:
@@ -129,11 +179,19 @@ class ScenePublisher:
         status: Any = self._publisher.matching_status
         return bool(getattr(status, "matching", status))
 
-    def close(self) -> None:
-        """Undeclare token, queryable and publisher, then close the session."""
+    def close(self, timeout_s: float = CLOSE_TIMEOUT_S) -> bool:
+        """Undeclare token, queryable and publisher, then close the session.
+
+        Returns:
+            False if zenoh did not finish within ``timeout_s`` [s] (logged by
+            :func:`finish_within`): the process should then exit at once.
+        """
         if self._closed:
-            return
+            return True
         self._closed = True
+        return finish_within(self._close, timeout_s, "closing the zenoh session")
+
+    def _close(self) -> None:
         for name, entity in (
             ("liveliness token", self._token),
             ("queryable", self._queryable),
