@@ -19,7 +19,7 @@ UV_COMPILE := $(UV) pip compile --quiet --generate-hashes --universal \
 	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
 STRESS_ARGS ?= tests/integration tests/interop
 
-.PHONY: run test unit integration test-stress test-latest lock lint typecheck imports bench bench-emulator bench-faultproxy paper compare cell soak faults fuzz clean help
+.PHONY: run kernels test unit integration test-stress test-latest lock lint typecheck imports bench bench-emulator bench-faultproxy paper compare cell soak faults fuzz clean help
 
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
@@ -29,6 +29,7 @@ help:
 	@echo "make integration     the integration and interop tests (real processes on loopback)"
 	@echo "make test-stress     the integration tests with a CPU hog on every core beside them"
 	@echo "make test-latest     the whole suite against the newest releases (in .venv-latest)"
+	@echo "make kernels         compile the safety layer's kernels (JIT cache and ahead of time)"
 	@echo "make lock            refresh requirements/*.lock to the newest releases pyproject admits"
 	@echo "make bench           controller loop over 60 s and step cost vs obstacle count (JSON)"
 	@echo "make bench-emulator  emulator output period, overruns, input latency (JSON)"
@@ -52,17 +53,21 @@ $(RUN_STAMP): requirements/bootstrap.lock requirements/runtime.lock pyproject.to
 	$(LOCK_INSTALL) -r requirements/runtime.lock
 	$(UV) pip install --quiet --python $(BIN)/python --no-deps --no-build-isolation -e .
 	$(PIP) check
-	# Compile the controller's kernels once here (numba caches them beside the
-	# source), not in the first controller that starts.
-	$(BIN)/python -m controller.kernels
 	touch $(RUN_STAMP)
+
+# The safety layer's kernels compiled here, not in the first controller that
+# starts: numba's JIT cache and the ahead-of-time build the controller loads
+# without importing numba (controller/native.py). A no-op (about 0.3 s) while
+# the build matches the sources and packages; it rebuilds after an edit.
+kernels: $(RUN_STAMP)
+	$(BIN)/python -m controller.native_build
 
 $(DEV_STAMP): requirements/dev.lock $(RUN_STAMP)
 	$(LOCK_INSTALL) -r requirements/dev.lock
 	$(PIP) check
 	touch $(DEV_STAMP)
 
-run: $(RUN_STAMP)
+run: kernels
 	$(BIN)/python -m deploy $(ARGS)
 
 lint: $(DEV_STAMP)
@@ -81,13 +86,13 @@ imports: $(DEV_STAMP)
 # by its own tests, not by code that happens to exercise it); tracing the rest
 # too would add half again to their time for nothing the gate counts.
 JOBS ?= auto
-unit: $(DEV_STAMP)
+unit: $(DEV_STAMP) kernels
 	$(BIN)/python -m pytest -n $(JOBS) --dist worksteal tests/unit --ignore=tests/unit/protocol $(ARGS)
 	$(BIN)/python -m pytest -n $(JOBS) --dist worksteal --cov --cov-report=term --cov-fail-under=95 tests/unit/protocol $(ARGS)
 
 # Integration and interop tests start real processes on loopback and measure
 # rates and latencies: one at a time, so they do not load each other.
-integration: $(DEV_STAMP)
+integration: $(DEV_STAMP) kernels
 	$(BIN)/python -m pytest --durations=15 tests/integration tests/interop $(ARGS)
 
 # Serial on purpose: the unit tests beside the integration tests (at nice 19)
@@ -97,7 +102,7 @@ integration: $(DEV_STAMP)
 test: lint typecheck imports unit integration
 
 # The timing-dependent tests with a CPU hog on every core beside them.
-test-stress: $(DEV_STAMP)
+test-stress: $(DEV_STAMP) kernels
 	$(BIN)/python -m pytest --cpu-hog $(STRESS_ARGS) $(ARGS)
 
 # The whole suite against the newest releases pyproject.toml admits, in its own
@@ -120,10 +125,10 @@ lock: $(DEV_STAMP)
 	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in --extra dev --extra fuzz -c requirements/dev.lock -o requirements/fuzz.lock
 	$(UV_COMPILE) requirements/bootstrap.in -c requirements/dev.lock -o requirements/bootstrap.lock
 
-bench: $(DEV_STAMP)
+bench: $(DEV_STAMP) kernels
 	$(BIN)/python tests/bench/bench_controller.py $(ARGS)
 
-paper: $(RUN_STAMP)
+paper: kernels
 	$(BIN)/python -m deploy.paper $(ARGS)
 
 bench-emulator: $(DEV_STAMP)
@@ -135,16 +140,16 @@ bench-faultproxy: $(DEV_STAMP)
 # The whole comparison: every strategy, layer on and off, Modes I-III, three
 # repetitions (hours: ARGS='--modes I --repeats 1' for a quick one).
 COMPARE_ARGS ?= --modes I,II,III --safety both --repeats 3
-compare: $(RUN_STAMP)
+compare: kernels
 	$(BIN)/python -m deploy.compare $(COMPARE_ARGS) $(ARGS)
 
-cell: $(RUN_STAMP)
+cell: kernels
 	$(BIN)/python -m deploy.cell $(ARGS)
 
-soak: $(RUN_STAMP)
+soak: kernels
 	$(BIN)/python -m deploy.soak $(ARGS)
 
-faults: $(RUN_STAMP)
+faults: kernels
 	$(BIN)/python -m deploy.faults $(ARGS)
 
 FUZZ_SECONDS ?= 60
@@ -153,4 +158,5 @@ fuzz: $(DEV_STAMP)
 	$(BIN)/python tests/fuzz/run.py --seconds $(FUZZ_SECONDS) $(ARGS)
 
 clean:
+	rm -f controller/_kernels_native*
 	rm -rf $(VENV) $(LATEST) .mypy_cache .ruff_cache .pytest_cache .hypothesis .coverage

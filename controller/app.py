@@ -48,6 +48,7 @@ from typing import Any, Final
 import numpy as np
 import zenoh
 
+from controller import native
 from controller.arm_link import ArmLink
 from controller.command_guard import CommandGuard
 from controller.config import (
@@ -681,6 +682,12 @@ def run(
                 run_.link.port,
                 config.transport,
             )
+            if native.REASON:
+                log.warning(
+                    "safety layer kernels: numba's JIT (%s); it costs about 2 s "
+                    "at start, nothing per cycle",
+                    native.REASON,
+                )
             summary = run_.execute(session)
         finally:
             session.close()  # type: ignore[no-untyped-call]
@@ -691,6 +698,7 @@ def run(
             out.mkdir(parents=True, exist_ok=True)
             run_.log.save(out / "cycles.npz")
     summary["scheduling"] = (scheduling or current_scheduling()).as_dict()
+    summary["kernels"] = native.BACKEND
     if config.out_dir:
         with open(Path(config.out_dir) / "controller_summary.json", "w") as fh:
             json.dump(summary, fh, indent=2, sort_keys=True)

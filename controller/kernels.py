@@ -21,12 +21,13 @@ inner loops are compiled"). What is here:
 
 Compilation: ``cache=True`` keeps the machine code beside this file
 (``__pycache__``), so only the first import after an install or an edit
-compiles (10-25 s on the 2-core VM); ``make run`` and ``make test`` do that in
-their set-up step (``python -m controller.kernels``). Every public kernel has
-one explicit signature, so compiling happens at import, never inside a
-control cycle; importing numba and loading the cache adds about 2 s to the
-controller's start. Set ``NUMBA_DISABLE_JIT=1`` to run them as plain Python
-(for a debugger).
+compiles (10-25 s on the 2-core VM). Every public kernel has one explicit
+signature, so compiling happens at import, never inside a control cycle. The
+controller itself does not import this module: it runs the same functions
+compiled ahead of time by ``make kernels`` (:mod:`controller.native`,
+:mod:`controller.native_build`), which saves it numba's import (about 2 s per
+start). Set ``NUMBA_DISABLE_JIT=1`` with ``SWERVE_KERNELS=jit`` to run them as
+plain Python (for a debugger).
 
 Conventions as in :mod:`controller.geometry`: base frame, metres, pair ``i``
 of a scene is obstacle ``i // m`` against capsule ``i % m``; distance-rate
@@ -37,10 +38,24 @@ with ``u . J_P[:, c] = [u, vec(u P^T)] . B[:, c]`` for joints ``c < link``.
 from __future__ import annotations
 
 import math
-import sys
 
 import numba
 import numpy as np
+
+from controller.kernel_codes import (
+    FILTER_CLIPPED,
+    FILTER_FALLBACK,
+    FILTER_NONFINITE_COMMAND,
+    FILTER_NONFINITE_Q,
+    FILTER_SLACK,
+    FILTER_SOLVED,
+    FILTER_UNCHANGED,
+    JOINT_ROWS,
+    QP_DEGENERATE,
+    QP_INFEASIBLE,
+    QP_OK,
+    SCALARS,
+)
 
 __all__ = [
     "FILTER_CLIPPED",
@@ -464,13 +479,6 @@ def layer_problem(  # noqa: PLR0917 (compiled calls are positional)
     return count
 
 
-QP_OK = 0
-""":func:`box_qp` found the minimiser."""
-QP_INFEASIBLE = 1
-"""The constraints cannot all hold (no step can reduce the violation)."""
-QP_DEGENERATE = 2
-"""A constraint to add was linearly dependent on the active ones, or the
-iterations ran out: the caller should use another solver."""
 _QP_FEASIBLE_TOL = 1e-12
 """A constraint violated by less than this [its units] counts as met."""
 _QP_ZERO = 1e-14
@@ -733,34 +741,6 @@ def box_qp(  # noqa: PLR0917 (compiled calls are positional)
     return QP_DEGENERATE
 
 
-FILTER_UNCHANGED = 0
-""":func:`layer_filter`: the command met everything and is returned as it is."""
-FILTER_CLIPPED = 1
-"""No damper in reach: the command clipped into the box."""
-FILTER_SOLVED = 2
-"""The QP with hard dampers solved."""
-FILTER_SLACK = 3
-"""The dampers could not all hold: the least-violating command (slack)."""
-FILTER_FALLBACK = 4
-"""The compiled solver reported a breakdown: solve again with quadprog."""
-FILTER_NONFINITE_COMMAND = 5
-"""The desired or the previous command is not finite."""
-FILTER_NONFINITE_Q = 6
-"""The joint positions are not finite."""
-
-JOINT_ROWS = (
-    "qd_max", "dqd", "dqd_inner", "q_mid", "q_free", "q_min", "q_max",
-    "joint_influence", "joint_gain", "weights",
-)  # fmt: skip
-"""The rows of :func:`layer_filter`'s ``joints`` table, in order."""
-SCALARS = (
-    "d_influence", "gain", "gain_d_safe", "joint_margin", "cap_distance",
-    "active_tol", "check_tol", "cap_top", "cap_floor", "cap_slope", "d_safe",
-    "slack_weight",
-)  # fmt: skip
-"""The entries of :func:`layer_filter`'s ``scalars``, in order."""
-
-
 @numba.njit(cache=True, nogil=True)
 def _residual(
     a_mat: np.ndarray, b: np.ndarray, x: np.ndarray, active_tol: float
@@ -911,15 +891,3 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
         out[j] = x[j]
     worst, active = _residual(a_mat, b, x, active_tol)
     return FILTER_SLACK, active, cap, d_min, max(0.0, -worst)
-
-
-def main() -> int:
-    """Compile (or load) every kernel: ``python -m controller.kernels``."""
-    # The explicit signatures compile at import; importing is the work.
-    names = ", ".join(name for name in __all__ if name.islower())
-    sys.stdout.write(f"controller.kernels ready ({names})\n")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

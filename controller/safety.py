@@ -159,7 +159,7 @@ import numpy as np
 import numpy.typing as npt
 import quadprog
 
-from controller import kernels
+from controller import kernel_codes, native
 from controller.arrays import BoolArray, IndexArray, Matrix, Vector
 from controller.geometry import DistanceScene, StaleSceneError
 from controller.self_collision import SelfCollision, SelfDistanceScene
@@ -371,7 +371,7 @@ def layer_rows(
     if scene.d.size:
         seg = scene.segments
         explicit, normals = scene.explicit_normals()
-        count = kernels.obstacle_rows(
+        count = native.obstacle_rows(
             scene.d, scene.x, scene.t, scene.reference_points, scene.reference_axes,
             seg.p0, seg.d_l, seg.link, scene.obstacle_velocity, scene.obstacle_ids,
             basis, d_influence, explicit.size > 0, explicit, normals, drift_offset,
@@ -380,7 +380,7 @@ def layer_rows(
     d_self = math.inf
     if pairs is not None and pairs.a.size:
         ends = model.capsule_segments().ends
-        written, d_self = kernels.self_pairs(
+        written, d_self = native.self_pairs(
             ends, pairs.a, pairs.b, pairs.link_a, pairs.link_b, pairs.l2_a,
             pairs.l2_b, pairs.inv_l2_a, pairs.inv_l2_b, pairs.radius_sum,
             pairs.partner_ids, basis, d_influence, d[count:], gradient[count:],
@@ -607,7 +607,9 @@ class SafetyLayer:
             "joint_gain": self._joint_gain,
             "weights": self._weights,
         }
-        self._joints: Matrix = np.array([joint_rows[k] for k in kernels.JOINT_ROWS])
+        self._joints: Matrix = np.array(
+            [joint_rows[k] for k in kernel_codes.JOINT_ROWS]
+        )
         scalars = {
             "d_influence": self.d_influence,
             "gain": self._gain,
@@ -622,7 +624,7 @@ class SafetyLayer:
             "d_safe": p.d_safe,
             "slack_weight": p.slack_weight,
         }
-        self._scalars: Vector = np.array([scalars[k] for k in kernels.SCALARS])
+        self._scalars: Vector = np.array([scalars[k] for k in kernel_codes.SCALARS])
         self.cycles = 0
         self.modified_cycles = 0
         self.infeasible_cycles = 0
@@ -691,29 +693,29 @@ class SafetyLayer:
         # command. Non-finite values fail every test of the fast path and are
         # refused on the way to the solver.
         qd: Vector = np.empty(n)
-        status, active, cap, d_min, slack_max = kernels.layer_filter(
+        status, active, cap, d_min, slack_max = native.layer_filter(
             q_now, desired, previous, rows.d, rows.gradient, rows.drift,
             rows.capped, self._joints, self._scalars, qd,
         )  # fmt: skip
         if cap < self._cap_top:
             self.capped_cycles += 1
-        if status == kernels.FILTER_UNCHANGED:
+        if status == kernel_codes.FILTER_UNCHANGED:
             self._was_infeasible = False
             return SafetyResult(qd, False, False, 0.0, active, cap, d_min)
-        if status == kernels.FILTER_NONFINITE_COMMAND:
+        if status == kernel_codes.FILTER_NONFINITE_COMMAND:
             msg = "qd_desired and qd_previous must be finite"
             raise ValueError(msg)
-        if status == kernels.FILTER_NONFINITE_Q:
+        if status == kernel_codes.FILTER_NONFINITE_Q:
             msg = "q must be finite"
             raise ValueError(msg)
         self.modified_cycles += 1
-        if status == kernels.FILTER_FALLBACK:
+        if status == kernel_codes.FILTER_FALLBACK:
             self.solver_fallbacks += 1
             qd, infeasible, slack_max, active = self._filter_quadprog(
                 q_now, desired, previous, rows, cap
             )
         else:
-            infeasible = status == kernels.FILTER_SLACK
+            infeasible = status == kernel_codes.FILTER_SLACK
         if infeasible:
             self.infeasible_cycles += 1
             if not self._was_infeasible:
@@ -737,7 +739,7 @@ class SafetyLayer:
         b_all = np.empty(size)
         lo = np.empty(n)
         hi = np.empty(n)
-        count = kernels.layer_problem(
+        count = native.layer_problem(
             q, previous, rows.d, rows.gradient, rows.drift, v, self.qd_max,
             self._dqd_inner, self.d_influence, self._q_mid, self._q_free,
             self.q_min, self.q_max, self.joint_influence, self._joint_gain,

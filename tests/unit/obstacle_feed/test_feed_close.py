@@ -30,11 +30,13 @@ def test_a_wedged_call_is_left_behind_with_the_stacks(
     caplog: pytest.LogCaptureFixture, capfd: pytest.CaptureFixture[str]
 ) -> None:
     release = threading.Event()
+
+    def wedged() -> None:
+        release.wait()
+
     try:
         start = time.monotonic()
-        assert not finish_within(
-            lambda: None if release.wait() else None, 0.2, "closing the zenoh session"
-        )
+        assert not finish_within(wedged, 0.2, "closing the zenoh session")
         waited = time.monotonic() - start
     finally:
         release.set()
