@@ -13,9 +13,10 @@ times the 10 ms watchdog) in both directions and in the commands' only (the
 controller keeps receiving states, so ``cycles.npz`` shows the watchdog's
 deceleration), and over UDP a direct baseline and 1 % / 10 %
 loss. Delays and stalls apply to both directions, as netem on ``lo`` would:
-the round trip grows by twice the delay. Stall times count from the proxy's
-start, which is ~2-3 s before the scenario's (the launcher's start margin), so
-the 300 ms stall at 5 s falls ~2 s into case 2's 5 s path.
+the round trip grows by twice the delay. Stall times count from the
+scenario's start (the launcher gives the proxy the start gate's instant), so
+the 300 ms stall at 2 s falls mid-path in case 2, however long the processes
+took to get ready.
 
 The proxy's own added latency (every fault off) is a benchmark:
 ``python tests/bench/bench_faultproxy.py``.
@@ -57,11 +58,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-STALL_AT_S: Final = 6.0
-"""When the one long stall starts [s after the proxy is ready]: the scenario
-starts when the launcher's start gate opens, once the controller has loaded
-(2.6-4.4 s after the proxy on the 2-core VM), so this is 1.6-3.4 s into
-case 2."""
+STALL_AT_S: Final = 2.0
+"""When the one long stall starts [s of scenario time]: mid-path in case 2."""
 UR5E: Final = get_description("ur5e")
 
 

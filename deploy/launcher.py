@@ -480,6 +480,9 @@ def launch(
                     f"{host}:{robot_port}",
                     "--transport",
                     options.transport,
+                    # faults timed on the scenario's clock (from the gate)
+                    "--start-at-ns",
+                    FROM_STDIN,
                     *options.proxy_args,
                 ],
                 run_dir / "proxy.log",

@@ -14,6 +14,8 @@ import json
 import logging
 import socket
 import sys
+import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -22,6 +24,7 @@ from typing import Any, Final
 from deploy.faultproxy.engine import DEFAULT_SPIN_US, DIRECTIONS, FaultProxy, ProxyError
 from deploy.faultproxy.model import DEFAULT_RTO_MS, FaultSettings, Transport
 from protocol.process.signals import stop_on_signals
+from protocol.process.start_gate import StartGate, start_instant
 
 __all__ = ["build_parser", "main", "parse_address", "settings_from"]
 
@@ -97,7 +100,9 @@ semantics (deploy/faultproxy/model.py):
   "lost" chunk is retransmitted after --rto-ms (everything behind it waits).
   UDP datagrams are delayed independently (jitter reorders them) or dropped.
   A stall freezes a direction: what falls due inside it leaves at its end.
-  Stall times count from the proxy's ready: line.
+  Stall and loss times count from the proxy's ready: line, or with
+  --start-at-ns from the run's start instant (the scenario's t = 0; what
+  passes before it, the set-up, passes untouched).
 
 examples:
   # 2 ms +- 1 ms each way in front of an emulator's RTDE port
@@ -185,7 +190,15 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="[DIR:]S",
-        help="one stall starting S seconds after ready (repeatable)",
+        help="one stall starting S seconds after the origin (repeatable)",
+    )
+    p.add_argument(
+        "--start-at-ns",
+        type=start_instant,
+        metavar="NS|stdin",
+        help="the faults' origin: this wall-clock instant [ns since the epoch], or "
+        "'stdin' to read it from the first line of stdin (the launcher's start "
+        "gate); default: when ready",
     )
     p.add_argument(
         "--rto-ms",
@@ -269,6 +282,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             settings,
             seed=args.seed,
             spin_us=args.spin_us,
+            gated=args.start_at_ns is not None,
         )
         host, port = proxy.bind()
     except ProxyError as exc:
@@ -283,6 +297,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         settings["up"].describe(),
         settings["down"].describe(),
     )
+    if args.start_at_ns is not None:
+        _start_gate(args.start_at_ns, proxy)
     # Under the handlers until the summary is written: a second signal only
     # asks again to stop, it cannot cut the summary short.
     with stop_on_signals(proxy.request_stop):
@@ -292,6 +308,22 @@ def main(argv: Sequence[str] | None = None) -> int:
             proxy.close()
             _report(proxy.summary(), args.summary)
     return 0
+
+
+def _start_gate(value: int | str, proxy: FaultProxy) -> None:
+    """Set the faults' origin at the start instant (read from stdin if asked)."""
+
+    def start(start_at_ns: int) -> None:
+        # the wall-clock instant on the monotonic clock the proxy stamps with
+        proxy.start_faults_at(time.monotonic_ns() + start_at_ns - time.time_ns())
+        log.info("faults timed from the start instant %d", start_at_ns)
+
+    gate = StartGate.from_argument(value)
+    gate.on_start(start)
+    if gate.waiting:
+        threading.Thread(
+            target=gate.read_from, args=(sys.stdin,), name="start-gate", daemon=True
+        ).start()
 
 
 def _report(summary: dict[str, Any], path: str | None) -> None:

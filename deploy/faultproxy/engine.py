@@ -22,8 +22,12 @@ waits for input or for the next release deadline, whichever is first.
 * ``up`` is client -> target (the controller's commands), ``down`` is target
   -> client (the robot's states). Each direction of each TCP connection or UDP
   session has its own model and random stream (seeded from ``--seed``); the
-  stall windows are times from the proxy's start (the ``ready:`` line), so
-  with the same settings both directions stall together, like a link outage.
+  stall windows are times from the proxy's origin, so with the same settings
+  both directions stall together, like a link outage. The origin is the
+  proxy's start (the ``ready:`` line) or, with ``gated``, the run's start
+  instant (:meth:`FaultProxy.start_faults_at`, from ``--start-at-ns``): then
+  the faults are timed on the scenario's clock, whenever the processes got
+  ready, and what passes before the instant passes untouched (the set-up).
 * TCP: each accepted client gets its own upstream connection (blocking connect,
   1 s timeout; on loopback it is immediate), ``TCP_NODELAY`` on both, half
   closes are forwarded in order behind the data, a reset closes both sides.
@@ -211,6 +215,7 @@ class FaultProxy:
         settings: Faults by direction (``up``, ``down``).
         seed: Seed of every random stream.
         spin_us: Poll instead of sleeping this long before a release [µs].
+        gated: No faults until :meth:`start_faults_at` gives the origin.
     """
 
     def __init__(
@@ -222,6 +227,7 @@ class FaultProxy:
         *,
         seed: int = 1,
         spin_us: int = DEFAULT_SPIN_US,
+        gated: bool = False,
     ) -> None:
         self.listen_addr = listen
         self.target = target
@@ -241,6 +247,9 @@ class FaultProxy:
         self.connections = 0
         self.connect_failures = 0
         self.t0_ns = 0
+        """The faults' origin [ns, monotonic]."""
+        self.armed = not gated
+        """Whether the origin is set (faults apply from ``t0_ns`` on)."""
         self.stopped_ns = 0
         self.stop_requested = False
         self._wake_r, self._wake_w = socket.socketpair()
@@ -278,9 +287,25 @@ class FaultProxy:
         self._wake_r.setblocking(False)
         self._wake_w.setblocking(False)
         self.sel.register(self._wake_r, selectors.EVENT_READ, ("wake", None))
-        self.t0_ns = time.monotonic_ns()
+        if self.armed:
+            self.t0_ns = time.monotonic_ns()
         bound: tuple[str, int] = sock.getsockname()
         return bound
+
+    def start_faults_at(self, t0_ns: int) -> None:
+        """Set the faults' origin to ``t0_ns`` [ns, monotonic] (once; any thread).
+
+        Units that arrive before it pass untouched; the stall and loss
+        schedules count from it.
+        """
+        if self.armed:
+            return
+        self.t0_ns = t0_ns
+        self.armed = True  # after t0_ns: the loop reads them in this order
+
+    def _faulty(self, flow: _Flow, arrival_ns: int) -> bool:
+        """Whether ``flow``'s unit arriving at ``arrival_ns`` goes through its model."""
+        return flow.active and self.armed and arrival_ns >= self.t0_ns
 
     def request_stop(self) -> None:
         """Ask the loop to end (safe from a signal handler or another thread)."""
@@ -341,7 +366,7 @@ class FaultProxy:
 
     def _admit(self, flow: _Flow, payload: bytes, arrival_ns: int) -> None:
         """Run one unit through the model: send now, queue, or drop."""
-        if not flow.active:
+        if not self._faulty(flow, arrival_ns):
             flow.stats.record(arrival_ns, arrival_ns, time.monotonic_ns(), len(payload))
             flow.sink(payload)
             return
@@ -454,7 +479,7 @@ class FaultProxy:
             src.reading = False
             self._update(pair, end)
             release = max(self.t0_ns + flow.model.last_release_ns, arrival)
-            if flow.active and self.heap:
+            if self._faulty(flow, arrival) and self.heap:
                 heapq.heappush(
                     self.heap,
                     _Pending(release, next(self._order), flow, None, arrival),

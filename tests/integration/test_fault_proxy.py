@@ -196,6 +196,37 @@ def test_stall_holds_a_direction_then_releases_it(
     assert 0.7 * in_window <= stalled <= in_window + 3, (stalled, in_window)
 
 
+def test_with_a_start_instant_the_faults_count_from_it(
+    tcp_echo: Any, tmp_path: Path
+) -> None:
+    """``--start-at-ns``: nothing held before the instant, the stall timed from it."""
+    summary = tmp_path / "proxy.json"
+    # The instant 1.5 s after launch (the launcher's gate opens when every
+    # process is ready); the stall 0.3 s after it, long after 0.3 s from ready.
+    start_mono = time.monotonic() + 1.5
+    start_ns = time.time_ns() + 1_500_000_000
+    args = (
+        *("--stall-ms", "up:200", "--stall-at-s", "up:0.3"),
+        *("--start-at-ns", str(start_ns), "--summary", str(summary)),
+    )
+    with start_proxy(tcp_echo.address, "tcp", args) as (proc, address):
+        count = max(0, round((start_mono + 0.9 - time.monotonic()) / 0.002))
+        sent, received, order = _stream(address, "tcp", count, 0.002)
+        assert _stop(proc) == 0
+    assert order == list(range(count))
+    assert sent[0] < start_mono, "the stream began after the instant"
+    rtt_ms = np.array([(received[i] - sent[i]) * 1e3 for i in range(count)])
+    held = np.flatnonzero(rtt_ms > 20)
+    first_held_s = sent[int(held[0])] - start_mono
+    print(f"\nfirst held {first_held_s:.3f} s after the instant")  # noqa: T201
+    # Stall window [0.3, 0.5) s after the instant: the messages sent in it
+    # are held (a loaded machine may read some a few ms late), none before.
+    assert 0.28 <= first_held_s <= 0.33, first_held_s
+    assert sent[int(held[-1])] - start_mono < 0.52
+    s = json.loads(summary.read_text())["directions"]
+    assert s["up"]["stalls"] == 1 and s["down"]["stalls"] == 0
+
+
 def _proxy_cli(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
         [sys.executable, "-m", "deploy.faultproxy", *args],
@@ -299,11 +330,9 @@ def test_loop_under_udp_loss_counts_lost_commands(tmp_path: Path) -> None:
 
 def test_loop_command_stall_trips_the_watchdog_and_brakes(tmp_path: Path) -> None:
     # Commands only: the controller still gets every state, so cycles.npz
-    # shows the robot braking. The proxy's clock starts with the proxy; the
-    # scenario starts when the start gate opens, once the controller has
-    # loaded: 2.6 s and 4.4 s later in two clean-clone runs, so 6 s on the
-    # proxy's clock is 1.6-3.4 s into case 2, inside the window below.
-    s = _loop(tmp_path, "tcp", "--stall-ms", "up:300", "--stall-at-s", "up:6")
+    # shows the robot braking. The launcher times the proxy's faults from the
+    # start gate's instant, so the stall is at 2 s of scenario time, mid-path.
+    s = _loop(tmp_path, "tcp", "--stall-ms", "up:300", "--stall-at-s", "up:2")
     _assert_safe_end(s)
     assert s["watchdog_trips"] >= 1
     up = s["proxy"]["directions"]["up"]

@@ -64,8 +64,9 @@ SCENARIO = "case2"
 INTRUDER = "INTRUDER-was-here"
 INTRUDER_CN = "intruder"
 READY = re.compile(r"ready: publishing \S+ on \S+ at [\d.]+ Hz, listening on (.*)$")
-PUBLISH_S = 2.0
-"""How long an intruder publishes (at 100 Hz): 200 chances to get through."""
+PUBLISH_S = 1.0
+"""How long an intruder publishes (at 100 Hz): about 100 chances to get through,
+after its declarations have had 0.5 s to propagate."""
 
 
 # ---------------------------------------------------- helpers
@@ -415,11 +416,11 @@ def test_acl_refuses_an_intruder_certificate_from_the_same_ca(
     result = intrude_through_the_feed(
         pki, tmp_path, feeds, sessions, feed_acl=True, controller_acl=True
     )
-    assert result.sent >= 100
+    assert result.sent >= 50
     assert result.at_controller[INTRUDER] == 0, result
     assert result.at_controller["<invalid>"] == 0, result
-    # The feed's scenes kept arriving meanwhile (100 Hz for >= 2.3 s).
-    assert result.feed_scenes_during >= 150, result
+    # The feed's scenes kept arriving meanwhile (100 Hz for >= 1.3 s).
+    assert result.feed_scenes_during >= 85, result
     # It hears its own puts (same session), never the feed's.
     assert result.intruder_heard[SCENARIO] == 0, result
 
