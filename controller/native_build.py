@@ -74,7 +74,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         sys.stdout.write(f"{native.native_path().name} is current\n")
         return 0
     start = time.monotonic()
-    path = build()
+    try:
+        path = build()
+    except Exception as exc:  # distutils' compile and link errors, among others
+        # Not fatal: the controller then runs numba's JIT kernels (same code,
+        # about 2 s more at each start) and logs why.
+        sys.stderr.write(
+            f"warning: the ahead-of-time build failed ({type(exc).__name__}: {exc}); "
+            "the controller will use numba's JIT kernels. It needs a C compiler "
+            "(Debian: apt install gcc python3-dev).\n"
+        )
+        return 0
     sys.stdout.write(f"built {path.name} in {time.monotonic() - start:.1f} s\n")
     return 0
 

@@ -23,7 +23,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from controller import native
+from controller import native, native_build
 from controller.geometry import compute_scene
 from controller.safety import SafetyLayer, layer_rows
 from protocol.world.robots import get_description
@@ -162,3 +162,16 @@ def test_both_backends_solve_the_same_qp(seed: int, n: int, r: int) -> None:
         results.append((status, x))
     assert results[0][0] == results[1][0]
     np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
+def test_a_failed_build_warns_and_leaves_the_jit_kernels(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def no_compiler(directory: Path = native.DIRECTORY) -> Path:
+        raise OSError("command 'gcc' failed: No such file or directory")
+
+    monkeypatch.setattr(native_build, "build", no_compiler)
+    assert native_build.main(["--force"]) == 0
+    err = capsys.readouterr().err
+    assert "the ahead-of-time build failed (OSError: command 'gcc' failed" in err
+    assert "numba's JIT kernels" in err
