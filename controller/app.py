@@ -61,7 +61,7 @@ from controller.errors import ControllerError, RobotLinkError
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
-from controller.policy import CommandKind, CyclePolicy, PolicyParams
+from controller.policy import CommandKind, CyclePolicy, PolicyParams, task_outcome
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
 from controller.safety import SafetyLayer
@@ -575,6 +575,8 @@ class _Run:
             else layer.infeasible_cycles,
             "blocked_s": policy.blocked.blocked_s,
             "blocked_episodes": policy.blocked.episodes,
+            "stalled_s": policy.arrival.stalled_s,
+            "stalled_episodes": policy.arrival.episodes,
             "chatter_reversals_per_s": policy.chatter.per_second,
             "near_obstacle_s": policy.chatter.near_s,
         }
@@ -623,6 +625,11 @@ class _Run:
             "final_position_error_m": position_error,
             "final_orientation_error_rad": orientation_error,
             "goal_reached": bool(position_error < GOAL_TOLERANCE_M),
+            "task_outcome": task_outcome(
+                bool(position_error < GOAL_TOLERANCE_M),
+                self.policy.blocked.episodes,
+                self.policy.arrival.episodes,
+            ),
             "scenes_received": subscriber.received,
             "scenes_rejected": subscriber.rejected,
             "scenes_out_of_order": subscriber.out_of_order,
@@ -703,5 +710,28 @@ def run(
         with open(Path(config.out_dir) / "controller_summary.json", "w") as fh:
             json.dump(summary, fh, indent=2, sort_keys=True)
             fh.write("\n")
+    _say_outcome(summary)
     log.info("summary: %s", json.dumps(summary, sort_keys=True))
     return summary
+
+
+_OUTCOME_REASONS = {
+    "blocked": "reported blocked while it ran",
+    "stalled": "its arrival reported stalled while it ran",
+    "short": "neither blocked nor stalled while it ran: still closing in when the time "
+    "ran out, or ended before its reference arrived",
+}
+
+
+def _say_outcome(summary: dict[str, Any]) -> None:
+    """One last line on the task: a missed goal is said, with its reason."""
+    outcome = summary.get("task_outcome")
+    if outcome is None or outcome == "reached":
+        return
+    error = summary.get("final_position_error_m")
+    far = f"{error * 1e3:.0f} mm" if isinstance(error, float) else "an unknown distance"
+    log.warning(
+        "task not completed: the TCP ended %s from the goal (%s)",
+        far,
+        _OUTCOME_REASONS[outcome],
+    )

@@ -128,6 +128,8 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
         else safety.infeasible_cycles,
         "blocked_s": result.policy.blocked.blocked_s,
         "blocked_episodes": result.policy.blocked.episodes,
+        "stalled_s": result.policy.arrival.stalled_s,
+        "stalled_episodes": result.policy.arrival.episodes,
         "chatter_reversals_per_s": result.policy.chatter.per_second,
         "version": project_version(),
         "config": {TABLE: effective_config(config)},

@@ -32,6 +32,10 @@ the same way in each, and they are unit-tested without processes:
    the layer the arm then holds still (the desired command is rest) until the
    strategy's command, filtered, makes progress again for ``release_after_s``
    (hysteresis: no oscillation between pushing and giving way).
+   A task whose reference has arrived (at rest) while the TCP, still off it,
+   stops closing in (a creep or a limit cycle short of the goal, which the
+   cycle-by-cycle ratio misses when it flickers) is reported *stalled*
+   (:class:`ArrivalMonitor`): said in words, counted; the method goes on.
 5. **Guard** (:class:`~controller.command_guard.CommandGuard`): the last,
    strategy-independent check (finite, speed, acceleration). A non-finite
    command becomes ``STOP``.
@@ -44,6 +48,7 @@ from __future__ import annotations
 
 import enum
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Final, NamedTuple
@@ -124,6 +129,13 @@ class PolicyParams:
             axis [m]: how fast a self distance can shrink,
             ``2 * reach * sum |qd_j|``, so the self pairs are measured only
             when one may have come within the layer's influence distance.
+        arrival_progress: Once the reference is at rest, the TCP's distance
+            to it must shrink by at least this fraction (and by half the path
+            travelled) every ``arrival_window_s``, or the arrival is *stalled*
+            (:class:`ArrivalMonitor`). A converging law does far more: the
+            strategies' task gains close 2-10x per second.
+        arrival_window_s: That window [s]: short enough to be judged within
+            the second of settling the scenarios give after the task.
     """
 
     stale_after_s: float = 0.1
@@ -137,6 +149,8 @@ class PolicyParams:
     chatter_speed: float = 0.05
     chatter_distance: float = 0.15
     arm_reach_m: float = 1.5
+    arrival_progress: float = 0.2
+    arrival_window_s: float = 0.5
 
     def __post_init__(self) -> None:
         for name in (
@@ -149,6 +163,7 @@ class PolicyParams:
             "chatter_speed",
             "chatter_distance",
             "arm_reach_m",
+            "arrival_window_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -159,6 +174,9 @@ class PolicyParams:
                 "need 0 <= progress_threshold < release_threshold <= 1, got "
                 f"{self.progress_threshold}, {self.release_threshold}"
             )
+            raise ValueError(msg)
+        if not 0.0 <= self.arrival_progress < 1.0:
+            msg = f"arrival_progress must be in [0, 1), got {self.arrival_progress}"
             raise ValueError(msg)
 
 
@@ -287,6 +305,128 @@ class BlockedMonitor:
         return None
 
 
+class ArrivalMonitor:
+    """Whether the TCP still closes in on a reference that has arrived.
+
+    The blocked test of :class:`BlockedMonitor` needs the progress ratio low
+    in every cycle for ``blocked_after_s``: a method that creeps toward the
+    goal, or swings about it, lifts the ratio now and then and is never
+    blocked; it ends off the goal without a word. This monitor judges the
+    net effect over a window instead. While the reference stands still (its
+    planned speed under :data:`NO_TASK_SPEED`) and the arm is not giving way
+    to a moving obstacle within ``chatter_distance`` (the caller's
+    ``arrived``), it samples the TCP's
+    distance to it and the TCP's path every tenth of ``arrival_window_s``.
+    Over the last window the TCP *closes in* when the distance shrank by at
+    least ``arrival_progress`` (a fraction) and by at least half the path it
+    travelled (so a swing through and past the goal is not progress); the
+    arrival is *stalled* when it did not while the distance is over
+    ``task_tolerance_m``. It is a report, not a hold: the method goes on. A
+    stall ends when the distance falls ``arrival_progress`` below the least
+    of the window that declared it, or within the tolerance, or when the
+    reference moves again.
+
+    Attributes:
+        stalled: Whether the arrival is stalled now.
+        episodes: Times it became stalled.
+        stalled_s: Time spent stalled [s].
+    """
+
+    _SAMPLES = 10
+    """Samples per ``arrival_window_s``."""
+    _PATH_SHARE = 0.5
+    """Closing in: the distance shrank by at least this share of the path."""
+
+    def __init__(self, params: PolicyParams) -> None:
+        self.params = params
+        self.stalled = False
+        self.episodes = 0
+        self.stalled_s = 0.0
+        self._window: deque[tuple[float, float]] = deque(maxlen=self._SAMPLES + 1)
+        """(distance [m], path travelled so far [m]) at each sample."""
+        self._last_p: Vector | None = None
+        self._path_m = 0.0
+        self._since_sample_s = math.inf
+        self._best_m = math.inf
+        """The least distance of the window that declared the stall [m]."""
+
+    def update(
+        self, dt: float, error_m: float, arrived: bool, p_tcp: Vector | None = None
+    ) -> str | None:
+        """Account one cycle; returns ``"stalled"`` or ``"moving"`` on a change.
+
+        Args:
+            dt: The cycle's length [s].
+            error_m: TCP distance to its reference [m].
+            arrived: The reference stands still this cycle.
+            p_tcp: The TCP position [m], base frame, (3,); None counts no path
+                (the distance alone is judged).
+        """
+        p = self.params
+        if self.stalled:
+            self.stalled_s += dt
+        if not arrived:
+            self._window.clear()
+            self._last_p = None
+            self._since_sample_s = math.inf
+            return self._end()
+        self._since_sample_s += dt
+        if self._since_sample_s < p.arrival_window_s / self._SAMPLES - _TIME_EPS_S:
+            return None
+        self._since_sample_s = 0.0
+        if p_tcp is not None:
+            if self._last_p is not None:
+                self._path_m += float(np.linalg.norm(p_tcp - self._last_p))
+            self._last_p = p_tcp.copy()
+        self._window.append((error_m, self._path_m))
+        if error_m <= p.task_tolerance_m:
+            return self._end()  # there for now
+        if self.stalled:
+            if error_m <= (1.0 - p.arrival_progress) * self._best_m:
+                return self._end()
+            return None
+        if len(self._window) <= self._SAMPLES:
+            return None
+        start_m, start_path_m = self._window[0]
+        closed_m = start_m - error_m
+        travelled_m = self._path_m - start_path_m
+        if (
+            closed_m >= p.arrival_progress * start_m
+            and closed_m >= self._PATH_SHARE * travelled_m
+        ):
+            return None
+        self.stalled = True
+        self.episodes += 1
+        self._best_m = min(e for e, _ in self._window)
+        return "stalled"
+
+    def _end(self) -> str | None:
+        if self.stalled:
+            self.stalled = False
+            return "moving"
+        return None
+
+
+def task_outcome(
+    goal_reached: bool, blocked_episodes: int, stalled_episodes: int
+) -> str:
+    """How a run's task ended, for ``summary.json`` and the last log line.
+
+    ``reached``; else ``blocked`` or ``stalled`` when it was said while the
+    run went on (:class:`BlockedMonitor`, :class:`ArrivalMonitor`; blocked
+    wins); else ``short``: it ended off the goal with neither (still closing
+    in when time ran out, or before its reference had arrived), and only
+    the end says so.
+    """
+    if goal_reached:
+        return "reached"
+    if blocked_episodes:
+        return "blocked"
+    if stalled_episodes:
+        return "stalled"
+    return "short"
+
+
 class ChatterMeter:
     """Joint velocity sign reversals near obstacles, per second spent near them.
 
@@ -365,6 +505,7 @@ class CyclePolicy:
         stale_cycles: Cycles with stale obstacle data.
         stale_episodes: Times the data went stale.
         blocked: The blocked-task monitor (episodes, time).
+        arrival: The stalled-arrival monitor (episodes, time).
         chatter: The chatter meter.
     """
 
@@ -393,6 +534,7 @@ class CyclePolicy:
         self.stale_episodes = 0
         self._was_stale = False
         self.blocked = BlockedMonitor(self.params)
+        self.arrival = ArrivalMonitor(self.params)
         self.chatter = ChatterMeter(
             n, self.params.chatter_speed, self.params.chatter_distance
         )
@@ -564,14 +706,38 @@ class CyclePolicy:
                 else BlockedMonitor.progress(jac, judged, reference, p_tcp)
             )
             error = float(np.linalg.norm(reference.p_d - p_tcp))
+            nearest = result.critical_obstacle
+            critical = (
+                "no obstacle in range"
+                if nearest is None
+                else f"obstacle {nearest} at {result.d_min * 1e3:.0f} mm"
+            )
             change = self.blocked.update(dt, error, stuck, ratio)
-            if change == "blocked":
-                nearest = result.critical_obstacle
-                critical = (
-                    "no obstacle in range"
-                    if nearest is None
-                    else f"obstacle {nearest} at {result.d_min * 1e3:.0f} mm"
+            if not self.blocked.blocked:  # a held arm is reported as blocked
+                # Giving way to a moving obstacle within reach is on purpose
+                # (as for the blocked test): the arrival is judged without one.
+                dodging = (
+                    result.d_min < p.chatter_distance
+                    and self._nearest_obstacle_speed() >= SLOW_OBSTACLE
                 )
+                arrived = (
+                    float(np.linalg.norm(reference.v_d)) < NO_TASK_SPEED and not dodging
+                )
+                arrival = self.arrival.update(dt, error, arrived, p_tcp)
+                if arrival == "stalled":
+                    events.append(
+                        f"task stalled: the reference has arrived, but the TCP, "
+                        f"{error * 1e3:.0f} mm from it, closed in by less than "
+                        f"{p.arrival_progress:.0%} in {p.arrival_window_s:g} s "
+                        f"({critical}); the method goes on"
+                    )
+                elif arrival == "moving":
+                    total = self.arrival.stalled_s
+                    events.append(
+                        f"task closing in again ({error * 1e3:.0f} mm from the "
+                        f"reference) after {total:.1f} s stalled in all"
+                    )
+            if change == "blocked":
                 then = "holding still" if layer is not None else "the method goes on"
                 events.append(
                     f"task blocked: no progress for {p.blocked_after_s:g} s, "

@@ -121,6 +121,7 @@ ROW_KEYS: Final = (
     "stale_cycles",
     "blocked_s",
     "blocked_episodes",
+    "stalled_episodes",
     "chatter_reversals_per_s",
     "peak_joint_speed_near",
     "exit_code",
@@ -234,6 +235,7 @@ def run_metrics(
         "stale_cycles": summary.get("stale_cycles"),
         "blocked_s": summary.get("blocked_s"),
         "blocked_episodes": summary.get("blocked_episodes"),
+        "stalled_episodes": summary.get("stalled_episodes"),
         "chatter_reversals_per_s": summary.get("chatter_reversals_per_s"),
     }
     if t.size < _MIN_SAMPLES:
@@ -339,6 +341,7 @@ def cell_metrics(
         "stale_cycles": sum(m["stale_cycles"] or 0 for m in per_arm),
         "blocked_s": _worst([m["blocked_s"] for m in per_arm], max),
         "blocked_episodes": _worst([m["blocked_episodes"] for m in per_arm], sum),
+        "stalled_episodes": _worst([m["stalled_episodes"] for m in per_arm], sum),
         "chatter_reversals_per_s": _worst(
             [m["chatter_reversals_per_s"] for m in per_arm], max
         ),
@@ -387,15 +390,22 @@ def _fmt(value: Any, scale: float = 1.0, digits: int = 1) -> str:
     return f"{value * scale:.{digits}f}"
 
 
+def _reported(row: dict[str, Any]) -> bool:
+    """Whether a run said, while it ran, that its task was blocked or stalled."""
+    return bool(row.get("blocked_episodes")) or bool(row.get("stalled_episodes"))
+
+
 def _overview(rows: Sequence[dict[str, Any]]) -> list[str]:
     """One line per strategy and layer setting, over every scenario, mode and rep.
 
-    ``missed silently``: runs that neither reached the goal nor reported the
-    task blocked; with the layer on it must be 0.
+    ``said only at the end``: runs that missed the goal without reporting
+    the task blocked or its arrival stalled while they ran (the controller's
+    last line still says so: ``task_outcome`` ``short``).
     """
     lines = [
         "| strategy | safety layer | runs | runs with contact | contacts "
-        "| goal reached | blocked (reported) | missed silently "
+        "| goal reached | missed: blocked or stalled (said while running) "
+        "| missed: said only at the end "
         "| min clearance mm | peak q̇ near obstacle rad/s |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
@@ -409,12 +419,8 @@ def _overview(rows: Sequence[dict[str, Any]]) -> list[str]:
             int(r["contacts"] or 0) + int(r["self_contacts"] or 0) for r in block
         ]
         goals = sum(bool(r["goal_reached"]) for r in block)
-        blocked = sum(
-            not r["goal_reached"] and bool(r.get("blocked_episodes")) for r in block
-        )
-        silent = sum(
-            not r["goal_reached"] and not r.get("blocked_episodes") for r in block
-        )
+        blocked = sum(not r["goal_reached"] and _reported(r) for r in block)
+        silent = sum(not r["goal_reached"] and not _reported(r) for r in block)
         clearance = _worst([r["min_clearance_m"] for r in block], min)
         near = _worst([r.get("peak_joint_speed_near") for r in block], max)
         lines.append(
@@ -431,14 +437,14 @@ def _cell(block: Sequence[dict[str, Any]]) -> str:
 
     ``✗`` at least one run touched (an obstacle, itself or the other arm),
     ``✓`` every run reached the goal, ``b`` a run that missed it reported the
-    task blocked; several runs: ``goals/runs`` instead of ``✓``.
+    task blocked or stalled; several runs: ``goals/runs`` instead of ``✓``.
     """
     if not block:
         return ""
     clearance = _worst([r["min_clearance_m"] for r in block], min)
     touched = any(int(r["contacts"] or 0) + int(r["self_contacts"] or 0) for r in block)
     goals = sum(bool(r["goal_reached"]) for r in block)
-    said = any(not r["goal_reached"] and r.get("blocked_episodes") for r in block)
+    said = any(not r["goal_reached"] and _reported(r) for r in block)
     text = _fmt(clearance, 1e3, 0)
     if touched:
         text += " ✗"

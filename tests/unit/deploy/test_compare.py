@@ -97,17 +97,18 @@ def test_markdown_and_plots_are_written(tmp_path: Path) -> None:
     }
     raw = {**row, "safety": False, "goal_reached": False, "contacts": 2, "rep": 2}
     blocked = {**row, "goal_reached": False, "blocked_s": 1.5, "blocked_episodes": 1}
-    write_markdown([row, raw, blocked], tmp_path / "compare.md")
+    stalled = {**row, "goal_reached": False, "stalled_episodes": 1, "rep": 3}
+    write_markdown([row, raw, blocked, stalled], tmp_path / "compare.md")
     text = (tmp_path / "compare.md").read_text()
-    # The overview: layer on (2 runs, one blocked and said so), layer off
-    # (a silent miss with contacts).
-    assert "| s | on | 2 | 0 | 0 | 1/2 | 1 | 0 | 80.0 | 0.40 |" in text
+    # The overview: layer on (3 runs, one blocked and one stalled, both said
+    # while running), layer off (a miss said only at the end, with contacts).
+    assert "| s | on | 3 | 0 | 0 | 1/3 | 2 | 0 | 80.0 | 0.40 |" in text
     assert "| s | off | 1 | 1 | 2 | 0/1 | 0 | 1 | 80.0 | 0.40 |" in text
     assert "| s | I | on | 1 | 80.0 | 0.0 | 0 | 30.0 / 0 | yes | 0.0 | 4.50 |" in text
     assert "| s | I | on | 1 | 80.0 | 0.0 | 0 | 30.0 / 0 | no | 1.5 |" in text
     # The grid: layer on (two runs, one goal, one blocked) / off (touched).
     assert "| scenario (robot) | `s` |" in text
-    assert "| case2 (ur5e) | 80 1/2 b / 80 ✗ |" in text
+    assert "| case2 (ur5e) | 80 1/3 b / 80 ✗ |" in text
     paths = write_plots([row], tmp_path)
     assert [p.name for p in paths] == [
         "clearance.png",
