@@ -691,8 +691,8 @@ def run(
             )
             if native.REASON:
                 log.warning(
-                    "safety layer kernels: numba's JIT (%s); it costs about 2 s "
-                    "at start, nothing per cycle",
+                    "safety layer kernels: numba's JIT (%s); it costs numba's "
+                    "import at start, nothing per cycle",
                     native.REASON,
                 )
             summary = run_.execute(session)

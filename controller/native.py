@@ -1,13 +1,13 @@
 """The safety layer's compiled kernels, as the controller runs them.
 
 :mod:`controller.kernels` is their source, compiled by numba when imported.
-Importing numba and loading its cache costs each controller start about 2 s
-(measured: ``import controller.kernels`` 2.5 s, numba's own import 1.5 s of it),
-so ``make run`` and ``make test`` also compile the same functions ahead of time
+Importing numba and loading its cache costs each controller start seconds
+(docs/performance.md, "Compiled ahead of time"), so ``make run`` and ``make
+test`` also compile the same functions ahead of time
 (:mod:`controller.native_build`) into an extension module beside this file,
 ``_kernels_native`` (a build product, not in git), and write the digest of what
 it was built from beside it (``_kernels_native.digest``). Loading that module
-takes about 50 ms and never imports numba.
+never imports numba.
 
 This module loads the ahead-of-time build when its digest matches today's
 sources (:mod:`controller.kernels`, :mod:`controller.kernel_codes`), numba,

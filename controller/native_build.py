@@ -14,8 +14,8 @@ packages (:func:`controller.native.source_digest`), and otherwise does two thing
 The build targets a generic CPU of this architecture (numba's default for
 ``pycc``), so a build copied to another x86-64 machine still runs. ``numba.pycc``
 is pending deprecation (numba 0.57 and later say so, and name no removal release);
-should it go, :mod:`controller.native` falls back to the JIT kernels, costing
-about 2 s per controller start and nothing per cycle.
+should it go, :mod:`controller.native` falls back to the JIT kernels, which
+cost numba's import at each controller start and nothing per cycle.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         path = build()
     except Exception as exc:  # distutils' compile and link errors, among others
         # Not fatal: the controller then runs numba's JIT kernels (same code,
-        # about 2 s more at each start) and logs why.
+        # numba's import more at each start) and logs why.
         sys.stderr.write(
             f"warning: the ahead-of-time build failed ({type(exc).__name__}: {exc}); "
             "the controller will use numba's JIT kernels. It needs a C compiler "

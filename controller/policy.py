@@ -163,7 +163,6 @@ class PolicyParams:
             "chatter_speed",
             "chatter_distance",
             "arm_reach_m",
-            "arrival_window_s",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -173,6 +172,11 @@ class PolicyParams:
             msg = (
                 "need 0 <= progress_threshold < release_threshold <= 1, got "
                 f"{self.progress_threshold}, {self.release_threshold}"
+            )
+            raise ValueError(msg)
+        if not (math.isfinite(self.arrival_window_s) and self.arrival_window_s > 0.0):
+            msg = (
+                f"arrival_window_s must be finite and > 0, got {self.arrival_window_s}"
             )
             raise ValueError(msg)
         if not 0.0 <= self.arrival_progress < 1.0:
@@ -315,8 +319,8 @@ class ArrivalMonitor:
     net effect over a window instead. While the reference stands still (its
     planned speed under :data:`NO_TASK_SPEED`) and the arm is not giving way
     to a moving obstacle within ``chatter_distance`` (the caller's
-    ``arrived``), it samples the TCP's
-    distance to it and the TCP's path every tenth of ``arrival_window_s``.
+    ``arrived``), it samples the TCP's distance to it and the TCP's path every
+    tenth of ``arrival_window_s``.
     Over the last window the TCP *closes in* when the distance shrank by at
     least ``arrival_progress`` (a fraction) and by at least half the path it
     travelled (so a swing through and past the goal is not progress); the

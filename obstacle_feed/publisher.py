@@ -15,10 +15,10 @@ opens one session and declares, all under ``swerve/<cell>/obstacles/``:
 
 :meth:`ScenePublisher.close` undeclares them in the reverse order (token
 first, so that "the feed is gone" is announced before the last scene) and
-closes the session, within :data:`CLOSE_TIMEOUT_S`: once, beside two CPU hogs,
-the feed hung in it after SIGTERM until the launcher killed it 10 s later, so a
-wedged zenoh runtime is now logged (with every Python thread's stack) and left
-behind rather than waited for (:func:`finish_within`).
+closes the session, within :data:`CLOSE_TIMEOUT_S`: a wedged zenoh close
+(seen under load, docs/configuration.md, "Real-time scheduling") is logged with
+every Python thread's stack and left behind rather than waited for
+(:func:`finish_within`).
 """
 
 from __future__ import annotations

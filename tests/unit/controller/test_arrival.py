@@ -130,3 +130,9 @@ def test_a_missed_goal_is_the_controllers_last_word(
     caplog.clear()
     app._say_outcome({"task_outcome": "reached", "final_position_error_m": 0.001})
     assert caplog.text == ""
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.inf])
+def test_the_arrival_window_must_be_positive(bad: float) -> None:
+    with pytest.raises(ValueError, match="arrival_window_s"):
+        PolicyParams(arrival_window_s=bad)
