@@ -609,6 +609,8 @@ def _merge(run_dir: Path) -> dict[str, Any]:
         out["watchdog_trips"] = emu.get("watchdog_trips")
         out["rejected_commands"] = emu.get("rejected_commands")
         out["robot_tick_overruns"] = emu.get("tick_overruns")
+        out["robot_ticks"] = emu.get("ticks")
+        out["robot_missed_ticks"] = emu.get("missed_ticks")
         out["min_clearance_m"] = emu.get("min_clearance_m")
         out["contacts"] = emu.get("contacts")
         out["contact_ticks"] = emu.get("contact_ticks")

@@ -14,6 +14,26 @@ from deploy.launcher import RunOptions, RunProcesses, launch
 pytestmark = pytest.mark.timeout(120)
 
 
+ROBOT_MISSED_SHARE = 0.05
+"""Above this share of the emulator's own cycles missed, the host took them."""
+
+
+def _assert_loop_rate(s: dict) -> None:  # type: ignore[type-arg]
+    """The controller's cycle fits its 2 ms; the loop ran near 500 Hz if the robot did.
+
+    The loop runs at the rate of the robot's states. On this VM the host
+    steals the vCPUs now and then at any priority: once 31 % of the CPU time
+    for two minutes, when the emulator itself missed 1651 of its ~4900
+    cycles and the loop ran at 99-394 Hz while its own compute p50 stayed at
+    0.7-1.1 ms (docs/testing.md). The rate is judged only when the emulator
+    kept its cycle; the controller's own cycle time always.
+    """
+    assert s["compute_us"]["p50"] < 2000, s["compute_us"]
+    ticks, missed = s["robot_ticks"], s["robot_missed_ticks"]
+    if missed <= ROBOT_MISSED_SHARE * (ticks + missed):
+        assert s["loop_hz_mean"] > 400, (s["loop_hz_mean"], ticks, missed)
+
+
 def _run(tmp_path: Path, scenario: str, mode: str = "I", **kw: object) -> dict:  # type: ignore[type-arg]
     options = RunOptions(scenario=scenario, mode=mode, out=str(tmp_path), plots=False)
     return launch(options, **kw)  # type: ignore[arg-type]
@@ -36,7 +56,7 @@ def test_paper_case_avoids_and_reaches_goal(
         assert s["min_clearance_m"] > 0.0
     assert s["goal_reached"], s["final_position_error_m"]
     assert s["final_orientation_error_rad"] < 0.05
-    assert s["loop_hz_mean"] > 400
+    _assert_loop_rate(s)
     assert s["robot_at_rest_at_exit"]
     for name in ("cycles.npz", "summary.json", "controller.log", "emulator.log"):
         assert (tmp_path / name).exists()
