@@ -216,13 +216,14 @@ def test_with_a_start_instant_the_faults_count_from_it(
     assert order == list(range(count))
     assert sent[0] < start_mono, "the stream began after the instant"
     rtt_ms = np.array([(received[i] - sent[i]) * 1e3 for i in range(count)])
-    held = np.flatnonzero(rtt_ms > 20)
+    # Stall window [0.3, 0.5) s after the instant: what is sent in its first
+    # half waits 100-200 ms. A host stall of the VM can delay a message too
+    # (seen: over 20 ms, beside CPU hogs), but rarely by 100 ms.
+    held = np.flatnonzero(rtt_ms > 100)
     first_held_s = sent[int(held[0])] - start_mono
     print(f"\nfirst held {first_held_s:.3f} s after the instant")  # noqa: T201
-    # Stall window [0.3, 0.5) s after the instant: the messages sent in it
-    # are held (a loaded machine may read some a few ms late), none before.
     assert 0.28 <= first_held_s <= 0.33, first_held_s
-    assert sent[int(held[-1])] - start_mono < 0.52
+    assert sent[int(held[-1])] - start_mono < 0.42
     s = json.loads(summary.read_text())["directions"]
     assert s["up"]["stalls"] == 1 and s["down"]["stalls"] == 0
 
