@@ -54,6 +54,8 @@ from tests.support.rtde_client import RtdeTestClient
 pytestmark = pytest.mark.timeout(90)
 
 DT = 0.002
+WATCHDOG_S = cc.DEFAULT_WATCHDOG_CYCLES * DT
+"""No fresh command this long trips the program's watchdog [s]."""
 QD_MAX = UR5E.qd_max
 DV_MAX = max(UR5E.qdd_max) * DT
 EPS = 1e-9
@@ -241,9 +243,15 @@ def test_unsafe_command_schedule_is_refused_counted_and_decelerates(
         d.upload()
         mon = Monitor()
         state = mon.see(d.state())
+        client_stalls = 0  # our own gaps between cruise commands > watchdog
         for refusals, (name, mode, qd, accel) in enumerate(HOSTILE_COMMANDS, 1):
             # back to cruise (0.4 rad/s at 4 rad/s^2: 50 cycles; more if late)
+            sent_at = None
             for _ in range(500):
+                now = time.monotonic()
+                if sent_at is not None and now - sent_at > WATCHDOG_S:
+                    client_stalls += 1
+                sent_at = now
                 d.command(state, CRUISE, accel=4.0)
                 state = mon.see(d.state())
                 if state["actual_qd"] == pytest.approx(CRUISE, abs=1e-9):
@@ -291,11 +299,15 @@ def test_unsafe_command_schedule_is_refused_counted_and_decelerates(
         "max_joint_speed": round(mon.max_speed, 6),
         "max_speed_step": round(mon.max_dv, 6),
         "watchdog_trips": summary["watchdog_trips"],
+        "client_stalls": client_stalls,
     }
     _report(record_property, figures)
     assert summary["rejected_commands"] == len(HOSTILE_COMMANDS)
     assert log.count("rejected:") >= len(HOSTILE_COMMANDS)
-    assert summary["watchdog_trips"] == 0, "a refusal disarms the watchdog"
+    # A refusal disarms the watchdog: it may trip only where this client
+    # itself went quiet past it while cruising (the VM's host stalls the test
+    # process too: seen once beside CPU hogs, at up to 46 % steal).
+    assert summary["watchdog_trips"] <= client_stalls, figures
     assert not summary["protective_stop"]
 
 
