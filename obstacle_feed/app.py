@@ -27,6 +27,7 @@ on. On stop, the feed undeclares its token, queryable and publisher
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import logging
 import threading
 import time
@@ -163,6 +164,24 @@ def _wait_until(
             pass
 
 
+SHUTDOWN_TIMEOUT_S: Final = 6.0
+"""After SIGINT/SIGTERM the feed must be gone within this [s], or it dumps every
+thread's stack to stderr and exits 1 (``faulthandler``, from its own C thread,
+so even a thread stuck holding the GIL cannot stop it). Beside CPU hogs the feed
+has hung after SIGTERM until the launcher's SIGKILL 10 s later, once with the
+zenoh close bounded, so the hang is elsewhere (docs/configuration.md)."""
+
+
+def _stop_within(stop: threading.Event) -> Callable[[], None]:
+    """The signal action: set ``stop`` and arm the shutdown deadline."""
+
+    def request() -> None:
+        stop.set()
+        faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT_S, exit=True)
+
+    return request
+
+
 def run(
     config: FeedConfig,
     *,
@@ -250,7 +269,7 @@ def run(
     try:
         if stop is None:
             stop = threading.Event()
-            signals.enter_context(stop_on_signals(stop.set))
+            signals.enter_context(stop_on_signals(_stop_within(stop)))
         log.info(
             "ready: publishing %s on %s at %g Hz, listening on %s",
             scenario.name,

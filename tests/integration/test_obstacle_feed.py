@@ -395,3 +395,29 @@ def test_zenoh_config_file_with_overridden_endpoint(
     received.wait_for(20)
     subscriber.undeclare()  # type: ignore[no-untyped-call]
     assert {s.source for s in received.scenes()} == {"case2"}
+
+
+def test_after_a_stop_signal_a_hung_feed_dumps_its_stacks_and_exits() -> None:
+    # The deadline runs on faulthandler's own thread: a main thread that
+    # never returns (here: sleeping) cannot hold it off.
+    script = (
+        "import threading, time\n"
+        "from obstacle_feed import app\n"
+        "app.SHUTDOWN_TIMEOUT_S = 0.3\n"
+        "stop = threading.Event()\n"
+        "app._stop_within(stop)()\n"
+        "assert stop.is_set()\n"
+        "time.sleep(30)\n"
+    )
+    start = time.monotonic()
+    out = subprocess.run(
+        [sys.executable, "-c", script],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=20,
+    )
+    assert out.returncode == 1
+    assert time.monotonic() - start < 10.0
+    assert "Timeout (0:00:00" in out.stderr
+    assert "time.sleep" in out.stderr or "<module>" in out.stderr
