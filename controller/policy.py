@@ -494,6 +494,14 @@ class CycleDecision(NamedTuple):
     events: tuple[str, ...]
 
 
+def _critical(result: StepResult) -> str:
+    """The obstacle the strategy judged critical, in words (for an event)."""
+    nearest = result.critical_obstacle
+    if nearest is None:
+        return "no obstacle in range"
+    return f"obstacle {nearest} at {result.d_min * 1e3:.0f} mm"
+
+
 class CyclePolicy:
     """The controller's per-cycle rules (module docstring), one instance per run.
 
@@ -710,12 +718,6 @@ class CyclePolicy:
                 else BlockedMonitor.progress(jac, judged, reference, p_tcp)
             )
             error = float(np.linalg.norm(reference.p_d - p_tcp))
-            nearest = result.critical_obstacle
-            critical = (
-                "no obstacle in range"
-                if nearest is None
-                else f"obstacle {nearest} at {result.d_min * 1e3:.0f} mm"
-            )
             change = self.blocked.update(dt, error, stuck, ratio)
             if not self.blocked.blocked:  # a held arm is reported as blocked
                 # Giving way to a moving obstacle within reach is on purpose
@@ -733,7 +735,7 @@ class CyclePolicy:
                         f"task stalled: the reference has arrived, but the TCP, "
                         f"{error * 1e3:.0f} mm from it, closed in by less than "
                         f"{p.arrival_progress:.0%} in {p.arrival_window_s:g} s "
-                        f"({critical}); the method goes on"
+                        f"({_critical(result)}); the method goes on"
                     )
                 elif arrival == "moving":
                     total = self.arrival.stalled_s
@@ -745,7 +747,8 @@ class CyclePolicy:
                 then = "holding still" if layer is not None else "the method goes on"
                 events.append(
                     f"task blocked: no progress for {p.blocked_after_s:g} s, "
-                    f"{error * 1e3:.0f} mm from the reference ({critical}); {then}"
+                    f"{error * 1e3:.0f} mm from the reference ({_critical(result)}); "
+                    f"{then}"
                 )
             elif change == "released":
                 total = self.blocked.blocked_s
