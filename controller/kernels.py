@@ -50,26 +50,13 @@ from controller.kernel_codes import (
     FILTER_SLACK,
     FILTER_SOLVED,
     FILTER_UNCHANGED,
-    JOINT_ROWS,
     QP_DEGENERATE,
     QP_INFEASIBLE,
     QP_OK,
-    SCALARS,
 )
 
+# The status codes and table layouts are controller.kernel_codes'.
 __all__ = [
-    "FILTER_CLIPPED",
-    "FILTER_FALLBACK",
-    "FILTER_NONFINITE_COMMAND",
-    "FILTER_NONFINITE_Q",
-    "FILTER_SLACK",
-    "FILTER_SOLVED",
-    "FILTER_UNCHANGED",
-    "JOINT_ROWS",
-    "QP_DEGENERATE",
-    "QP_INFEASIBLE",
-    "QP_OK",
-    "SCALARS",
     "box_qp",
     "layer_filter",
     "layer_problem",
@@ -797,9 +784,10 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
         gradient: Row gradients [m/rad], (P, n).
         drift: Row drifts [m/s], (P,).
         capped: Whether each row sets the speed cap, (P,).
-        joints: The per-joint constants, rows in :data:`JOINT_ROWS` order,
-            (10, n).
-        scalars: The layer's constants in :data:`SCALARS` order, (12,).
+        joints: The per-joint constants, rows in the order of
+            :data:`controller.kernel_codes.JOINT_ROWS`, (10, n).
+        scalars: The layer's constants in the order of
+            :data:`controller.kernel_codes.SCALARS`, (12,).
         out: Output: the command [rad/s], (n,).
 
     Returns:

@@ -17,7 +17,7 @@ import quadprog
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
-from controller import kernels
+from controller import kernel_codes, kernels
 from controller.geometry import DistanceScene, compute_scene
 from controller.model import RobotModel
 from controller.safety import (
@@ -332,8 +332,8 @@ def test_the_compiled_qp_agrees_with_quadprog(seed: int, n: int, r: int) -> None
     x = np.empty(n)
     status = kernels.box_qp(a_mat, b, lo, hi, desired, w, x)
     want = _quadprog_reference(a_mat, b, lo, hi, desired=desired, w=w)
-    assert status != kernels.QP_DEGENERATE
-    if status == kernels.QP_INFEASIBLE:
+    assert status != kernel_codes.QP_DEGENERATE
+    if status == kernel_codes.QP_INFEASIBLE:
         assert want is None or (r and float((a_mat @ want - b).min()) < -1e-9)
         return
     assert want is not None
@@ -343,27 +343,41 @@ def test_the_compiled_qp_agrees_with_quadprog(seed: int, n: int, r: int) -> None
         assert float((a_mat @ x - b).min()) >= -1e-9
 
 
+def layer_case(
+    name: str, rng: np.random.Generator
+) -> tuple[Array, SafetyLayer, DistanceScene]:
+    """A random arm pose (the cached model set to it), its layer, 4 obstacles' scene."""
+    desc = get_description(name)
+    model = _model(name)
+    q = _random_q(name, rng)
+    model.update(q)
+    layer = SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT)
+    return q, layer, compute_scene(model, _obstacles(model, rng, 4))
+
+
+def layer_commands(
+    name: str, rows: PairRows, rng: np.random.Generator, *, closing: bool
+) -> tuple[Array, Array]:
+    """A desired command (``closing``: into the obstacles, so the dampers bind)
+    and a previous one [rad/s]."""
+    qd_max = np.array(get_description(name).qd_max)
+    desired = rng.uniform(-qd_max, qd_max)
+    if closing and rows.d.size:
+        push = -rows.gradient.sum(axis=0)
+        desired = push / max(float(np.abs(push).max()), 1e-9) * qd_max * 0.9
+    return desired, desired * rng.uniform(0.0, 1.0)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.sampled_from(ROBOTS), st.integers(0, 2**32 - 1), st.booleans())
 def test_the_quadprog_fallback_gives_the_compiled_filters_command(
     name: str, seed: int, closing: bool
 ) -> None:
     """The path taken when the compiled solver breaks down solves the same QP."""
-    desc = get_description(name)
     rng = np.random.default_rng(seed)
-    model = _model(name)
-    q = _random_q(name, rng)
-    model.update(q)
-    layer = SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT)
-    obstacles = _obstacles(model, rng, 4)
-    scene = compute_scene(model, obstacles)
+    q, layer, scene = layer_case(name, rng)
     rows, _ = layer_rows(scene, layer.d_influence, _self_collision(name))
-    qd_max = np.array(desc.qd_max)
-    desired = rng.uniform(-qd_max, qd_max)
-    if closing and rows.d.size:  # into the obstacles: the dampers bind
-        push = -rows.gradient.sum(axis=0)
-        desired = push / max(float(np.abs(push).max()), 1e-9) * qd_max * 0.9
-    previous = desired * rng.uniform(0.0, 1.0)
+    desired, previous = layer_commands(name, rows, rng, closing=closing)
     result = layer.filter(q, desired, previous, rows)
     if not result.modified:
         return

@@ -24,16 +24,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller import native, native_build
-from controller.geometry import compute_scene
-from controller.safety import SafetyLayer, layer_rows
-from protocol.world.robots import get_description
+from controller.safety import layer_rows
 from tests.unit.controller.test_kernels import (
-    DT,
     ROBOTS,
-    _model,
-    _obstacles,
-    _random_q,
     _self_collision,
+    layer_case,
+    layer_commands,
 )
 
 JIT = native.load(native=False)
@@ -99,23 +95,13 @@ def _recorded_calls(
 
         return record
 
-    desc = get_description(name)
     rng = np.random.default_rng(seed)
-    model = _model(name)
-    q = _random_q(name, rng)
-    model.update(q)
-    layer = SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, DT)
-    scene = compute_scene(model, _obstacles(model, rng, 4))
+    q, layer, scene = layer_case(name, rng)
     with pytest.MonkeyPatch.context() as mp:
         for kernel in native.EXPORTS:
             mp.setattr(native, kernel, recorder(kernel, getattr(native, kernel)))
         rows, _ = layer_rows(scene, layer.d_influence, _self_collision(name))
-        qd_max = np.array(desc.qd_max)
-        desired = rng.uniform(-qd_max, qd_max)
-        if closing and rows.d.size:  # into the obstacles: the dampers bind
-            push = -rows.gradient.sum(axis=0)
-            desired = push / max(float(np.abs(push).max()), 1e-9) * qd_max * 0.9
-        previous = desired * rng.uniform(0.0, 1.0)
+        desired, previous = layer_commands(name, rows, rng, closing=closing)
         result = layer.filter(q, desired, previous, rows)
         # quadprog's path builds the problem with layer_problem
         layer._filter_quadprog(q, desired, previous, rows, result.speed_cap)
