@@ -40,7 +40,6 @@ import gc
 import json
 import logging
 import math
-import threading
 import time
 from pathlib import Path
 from typing import Any, Final
@@ -69,7 +68,7 @@ from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from protocol.process.config import project_version
 from protocol.process.realtime import Scheduling, current_scheduling
-from protocol.process.signals import stop_on_signals
+from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 from protocol.process.start_gate import StartGate
 from protocol.rtde import command_channel as cc
 from protocol.wire.obstacles import Obstacle, Shape
@@ -117,7 +116,7 @@ class _Run:
     def __init__(
         self,
         config: ControllerConfig,
-        stop: threading.Event,
+        stop: StopFlag,
         gate: StartGate | None = None,
     ) -> None:
         self.config = config
@@ -650,7 +649,7 @@ class _Run:
 def run(
     config: ControllerConfig,
     *,
-    stop: threading.Event | None = None,
+    stop: StopFlag | None = None,
     scheduling: Scheduling | None = None,
     gate: StartGate | None = None,
 ) -> dict[str, Any]:
@@ -671,7 +670,7 @@ def run(
     """
     signals = contextlib.ExitStack()  # SIGINT/SIGTERM while no stop is given
     if stop is None:
-        stop = threading.Event()
+        stop = signals.enter_context(StopEvent())  # settable from a handler
         signals.enter_context(stop_on_signals(stop.set))
     run_ = _Run(config, stop, gate)
     try:

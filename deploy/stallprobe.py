@@ -31,14 +31,13 @@ import bisect
 import json
 import logging
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
-from protocol.process.signals import stop_on_signals
+from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 
 __all__ = ["LATENESS_EDGES_US", "Probe", "Stall", "main", "run"]
 
@@ -155,7 +154,7 @@ class Probe:
 
 def run(
     probe: Probe,
-    stop: threading.Event,
+    stop: StopFlag,
     *,
     duration_s: float | None = None,
     monotonic_ns: Callable[[], int] = time.monotonic_ns,
@@ -219,8 +218,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.period_us <= 0 or args.threshold_us <= 0:
         p.error("--period-us and --threshold-us must be > 0")
     probe = Probe(args.period_us * 1000, args.threshold_us * 1000)
-    stop = threading.Event()
-    with stop_on_signals(stop.set):
+    with StopEvent() as stop, stop_on_signals(stop.set):
         log.info(
             "ready: stall probe, period %d µs, threshold %d µs, writing %s",
             args.period_us,

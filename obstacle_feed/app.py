@@ -29,7 +29,6 @@ from __future__ import annotations
 import contextlib
 import faulthandler
 import logging
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,7 +38,7 @@ from obstacle_feed.config import TABLE, FeedConfig
 from obstacle_feed.errors import ConfigError
 from obstacle_feed.publisher import ScenePublisher
 from obstacle_feed.zenoh_config import build_zenoh_config, endpoints_of
-from protocol.process.signals import stop_on_signals
+from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 from protocol.process.start_gate import StartGate
 from protocol.process.zenoh_settings import is_loopback_endpoint
 from protocol.wire.feed_description import FeedDescription, encode_description
@@ -152,9 +151,7 @@ class _Published:
     overruns: int = 0
 
 
-def _wait_until(
-    deadline_ns: int, stop: threading.Event, clock: Clock, spin_ns: int
-) -> None:
+def _wait_until(deadline_ns: int, stop: StopFlag, clock: Clock, spin_ns: int) -> None:
     """Sleep (then spin the last ``spin_ns``) until ``deadline_ns`` or ``stop``."""
     remaining = deadline_ns - clock.monotonic_ns() - spin_ns
     if remaining > 0 and stop.wait(remaining / _NS_PER_S):
@@ -167,17 +164,20 @@ def _wait_until(
 SHUTDOWN_TIMEOUT_S: Final = 6.0
 """After SIGINT/SIGTERM the feed must be gone within this [s], or it dumps every
 thread's stack to stderr and exits 1 (``faulthandler``, from its own C thread,
-so even a thread stuck holding the GIL cannot stop it). Beside CPU hogs the feed
-has hung after SIGTERM until the launcher's SIGKILL 10 s later, once with the
-zenoh close bounded, so the hang is elsewhere (docs/configuration.md)."""
+so even a thread stuck holding the GIL cannot stop it). The hang this caught was
+the stop itself: a ``threading.Event`` set from the signal handler deadlocks
+when the signal lands while the loop's ``wait`` holds the event's lock
+(:mod:`protocol.process.signals`); the feed now stops on a
+:class:`protocol.process.signals.StopEvent`. The deadline stays, for whatever
+else may wedge a stop (zenoh's threads)."""
 
 
-def _stop_within(stop: threading.Event) -> Callable[[], None]:
-    """The signal action: set ``stop`` and arm the shutdown deadline."""
+def _stop_within(stop: StopFlag) -> Callable[[], None]:
+    """The signal action: arm the shutdown deadline, then set ``stop``."""
 
     def request() -> None:
-        stop.set()
         faulthandler.dump_traceback_later(SHUTDOWN_TIMEOUT_S, exit=True)
+        stop.set()
 
     return request
 
@@ -185,7 +185,7 @@ def _stop_within(stop: threading.Event) -> Callable[[], None]:
 def run(
     config: FeedConfig,
     *,
-    stop: threading.Event | None = None,
+    stop: StopFlag | None = None,
     on_ready: Callable[[ScenePublisher], None] | None = None,
     clock: Clock | None = None,
     gate: StartGate | None = None,
@@ -268,7 +268,7 @@ def run(
     link = ScenePublisher(zconfig, config.cell, describe, listen)
     try:
         if stop is None:
-            stop = threading.Event()
+            stop = signals.enter_context(StopEvent())
             signals.enter_context(stop_on_signals(_stop_within(stop)))
         log.info(
             "ready: publishing %s on %s at %g Hz, listening on %s",

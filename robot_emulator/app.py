@@ -23,7 +23,6 @@ import contextlib
 import json
 import logging
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import replace
@@ -33,7 +32,7 @@ import zenoh
 
 from protocol.process.config import project_version, to_table
 from protocol.process.realtime import Scheduling, current_scheduling
-from protocol.process.signals import stop_on_signals
+from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 from protocol.process.start_gate import StartGate
 from protocol.process.stats import summarize
 from protocol.wire.keys import scene_key
@@ -267,7 +266,7 @@ def summary(server: EmulatorServer) -> dict[str, Any]:
 def run(
     config: EmulatorConfig,
     *,
-    stop: threading.Event | None = None,
+    stop: StopFlag | None = None,
     on_ready: Callable[[EmulatorServer], None] | None = None,
     scheduling: Scheduling | None = None,
     gate: StartGate | None = None,
@@ -300,7 +299,7 @@ def run(
         raise
     signals = contextlib.ExitStack()  # SIGINT/SIGTERM while no stop is given
     if stop is None:
-        stop = threading.Event()
+        stop = signals.enter_context(StopEvent())  # settable from a handler
         signals.enter_context(stop_on_signals(stop.set))
     try:
         log.info(

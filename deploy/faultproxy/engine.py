@@ -101,14 +101,32 @@ class DirectionStats:
     bytes: int = 0
     send_errors: int = 0
     discarded_at_exit: int = 0
+    before_faults: int = 0
+    """Units that passed untouched before the faults' start instant (``gated``):
+    counted in ``forwarded`` but kept out of the delay samples, which describe
+    the faulted run only."""
     added_ns: array[int] = field(default_factory=lambda: array("q"))
     error_ns: array[int] = field(default_factory=lambda: array("q"))
 
-    def record(self, arrival_ns: int, release_ns: int, sent_ns: int, size: int) -> None:
-        """One unit sent on at ``sent_ns`` (all absolute monotonic ns)."""
+    def record(
+        self,
+        arrival_ns: int,
+        release_ns: int,
+        sent_ns: int,
+        size: int,
+        *,
+        sampled: bool = True,
+    ) -> None:
+        """One unit sent on at ``sent_ns`` (all absolute monotonic ns).
+
+        ``sampled=False``: counted, but not a delay sample (passed before the
+        faults started).
+        """
         self.forwarded += 1
         self.bytes += size
-        if len(self.added_ns) < MAX_SAMPLES:
+        if not sampled:
+            self.before_faults += 1
+        elif len(self.added_ns) < MAX_SAMPLES:
             self.added_ns.append(sent_ns - arrival_ns)
             if release_ns > arrival_ns:
                 self.error_ns.append(sent_ns - release_ns)
@@ -125,6 +143,7 @@ class DirectionStats:
             "bytes": self.bytes,
             "send_errors": self.send_errors,
             "discarded_at_exit": self.discarded_at_exit,
+            "before_faults": self.before_faults,
             "added_delay_us": _percentiles(self.added_ns),
             "release_error_us": _percentiles(self.error_ns),
         }
@@ -303,9 +322,13 @@ class FaultProxy:
         self.t0_ns = t0_ns
         self.armed = True  # after t0_ns: the loop reads them in this order
 
+    def _started(self, arrival_ns: int) -> bool:
+        """Whether the faults apply to a unit arriving at ``arrival_ns``."""
+        return self.armed and arrival_ns >= self.t0_ns
+
     def _faulty(self, flow: _Flow, arrival_ns: int) -> bool:
         """Whether ``flow``'s unit arriving at ``arrival_ns`` goes through its model."""
-        return flow.active and self.armed and arrival_ns >= self.t0_ns
+        return flow.active and self._started(arrival_ns)
 
     def request_stop(self) -> None:
         """Ask the loop to end (safe from a signal handler or another thread)."""
@@ -367,7 +390,15 @@ class FaultProxy:
     def _admit(self, flow: _Flow, payload: bytes, arrival_ns: int) -> None:
         """Run one unit through the model: send now, queue, or drop."""
         if not self._faulty(flow, arrival_ns):
-            flow.stats.record(arrival_ns, arrival_ns, time.monotonic_ns(), len(payload))
+            # A direction without faults is sampled (the proxy's own cost);
+            # one whose faults have not started yet is only counted.
+            flow.stats.record(
+                arrival_ns,
+                arrival_ns,
+                time.monotonic_ns(),
+                len(payload),
+                sampled=not flow.active or self._started(arrival_ns),
+            )
             flow.sink(payload)
             return
         decision = flow.model.decide(arrival_ns - self.t0_ns)

@@ -186,6 +186,7 @@ def test_stall_holds_a_direction_then_releases_it(
     assert max(held_rx) - min(held_rx) < 0.01
     s = json.loads(summary.read_text())["directions"]
     assert s["up"]["stalls"] == 1 and s["down"]["stalls"] == 0
+    assert s["up"]["before_faults"] == 0  # no start instant: faults from the start
     # The proxy counts what it read in its 200 ms window; the sender's send
     # times bound it. Beside a CPU hog this VM's vCPUs are stolen by the host
     # (steal ~9-17 %, docs/testing.md): the proxy then reads some messages
@@ -226,6 +227,13 @@ def test_with_a_start_instant_the_faults_count_from_it(
     assert sent[int(held[-1])] - start_mono < 0.42
     s = json.loads(summary.read_text())["directions"]
     assert s["up"]["stalls"] == 1 and s["down"]["stalls"] == 0
+    # What passed before the instant is counted, but is no delay sample; the
+    # unfaulted direction samples everything (the proxy's own cost).
+    up, down = s["up"], s["down"]
+    assert up["before_faults"] >= 1
+    assert up["added_delay_us"]["n"] == up["forwarded"] - up["before_faults"]
+    assert down["before_faults"] == 0
+    assert down["added_delay_us"]["n"] == down["forwarded"]
 
 
 def _proxy_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -307,8 +315,11 @@ def test_loop_under_tcp_delay_and_jitter(tmp_path: Path) -> None:
     # A command computed from state k now arrives after tick k+1: late.
     assert s["late_commands"] >= 0.5 * s["commands_received"]
     for d in ("up", "down"):
-        added = s["proxy"]["directions"][d]["added_delay_us"]
-        assert 1900 <= added["p50"] <= 2800
+        # Only what passed after the start instant: the set-up before it
+        # (longer beside CPU hogs) passes untouched and is not sampled.
+        direction = s["proxy"]["directions"][d]
+        assert direction["before_faults"] >= 1
+        assert 1900 <= direction["added_delay_us"]["p50"] <= 2800
     _assert_within_limits(_cycles(tmp_path))
 
 

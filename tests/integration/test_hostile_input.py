@@ -254,6 +254,14 @@ def test_unsafe_command_schedule_is_refused_counted_and_decelerates(
                 sent_at = now
                 d.command(state, CRUISE, accel=4.0)
                 state = mon.see(d.state())
+                if state["actual_qd"] != pytest.approx(CRUISE, abs=1e-9):
+                    continue
+                # At cruise in the newest package, not in one queued while
+                # this client was stalled: the robot may be braking on its
+                # watchdog by then, and the speeds after the refusal would
+                # rise again as the cruise commands sent to catch up land.
+                for queued in d.rtde.drain():
+                    state = mon.see(queued)
                 if state["actual_qd"] == pytest.approx(CRUISE, abs=1e-9):
                     break
             assert state["actual_qd"] == pytest.approx(CRUISE, abs=1e-9), name

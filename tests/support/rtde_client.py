@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import select
 import socket
 import time
 from collections.abc import Sequence
@@ -128,6 +129,26 @@ class RtdeTestClient:
         event = self.next_event()
         assert isinstance(event, DataPackage), f"expected data, got {event!r}"
         return event.as_dict()
+
+    def drain(self) -> list[dict[str, Any]]:
+        """Every output package already received or queued, without blocking.
+
+        A client that was stalled (the VM's host steals its CPU) reads old
+        packages one at a time; this catches up to the newest one.
+        """
+        out: list[dict[str, Any]] = []
+        while True:
+            event = self.conn.next_event()
+            if isinstance(event, NeedData):
+                if not select.select([self.sock], [], [], 0)[0]:
+                    return out
+                self.conn.receive_data(self.sock.recv(65536))
+            elif isinstance(event, DataPackage):
+                out.append(event.as_dict())
+            elif isinstance(event, TextMessage):
+                self.texts.append(event)
+            else:
+                raise AssertionError(f"expected data, got {event!r}")
 
     def send_inputs(self, recipe_id: int, values: Sequence[Value]) -> None:
         """One input data package."""
