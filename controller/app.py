@@ -66,6 +66,7 @@ from controller.runlog import CycleLog, stats
 from controller.safety import SafetyLayer
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
+from controller.supervision import Halt, RobotCondition, Supervisor
 from protocol.process.config import project_version
 from protocol.process.realtime import Scheduling, current_scheduling
 from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
@@ -76,7 +77,7 @@ from protocol.world.robots import get_description
 from protocol.world.scenario import Scenario
 from protocol.world.scenario_file import load_scenario
 
-__all__ = ["run"]
+__all__ = ["ROBOT_HALT", "run"]
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +93,20 @@ REST_SPEED: Final = 1e-6
 """All joint speeds below this count as at rest [rad/s]."""
 RECONNECT_INTERVAL_S: Final = 0.2
 """Between attempts to reach a robot that went away [s]."""
+ROBOT_HALT: Final = "robot: "
+"""``stopped_by`` of a run the robot ended by stopping itself (``robot: protective
+stop``); the command line exits with 3."""
+RESUME_SPEED: Final = 0.01
+"""A halted arm counts as at rest for resuming below this joint speed [rad/s]
+(a real arm's reported speed at rest is noise of ~1e-4 rad/s)."""
+_WAIT_NOTE_S: Final = 5.0
+"""While waiting for the robot, say so this often [s]."""
+PROGRAM_START_TIMEOUT_S: Final = 5.0
+"""How long an uploaded program may take to run [s]."""
+_ENDS_A_WAIT: Final = frozenset({Halt.PROGRAM_STOPPED, Halt.PROGRAM_REPLACED})
+"""Halts that end the run even with ``on_robot_stop = wait``: a person stopped
+the program, or another program took the robot; neither is undone by uploading
+ours again."""
 NO_OBSTACLE_CLEARANCE: Final = 1e8
 """Clearance register values above this mean "no obstacle" (the emulator writes 1e9)."""
 
@@ -145,6 +160,9 @@ class _Run:
         self.link_losses = 0
         self.reconnect_ms: list[float] = []
         self.stopped_by: str = "end of scenario"
+        self.supervisor = Supervisor()
+        self.robot_halts: list[dict[str, Any]] = []
+        """Every time the robot stopped by itself: when, why, the remedy."""
         self._t0 = 0.0
         """Robot ``timestamp`` at scenario time 0 [s] (re-anchored on reconnect)."""
         self._lost = RobotLinkError("the robot link was lost")
@@ -181,7 +199,7 @@ class _Run:
             self.arm_link.open()
         self.link.connect()
         try:
-            state = self.link.start()
+            state = self.link.start(replace_program=config.replace_program)
             self._prepare(state)
             # The set-up took ~0.2 s: hold still from the newest state on.
             state = self.link.receive_state()
@@ -197,7 +215,8 @@ class _Run:
             )
             raise
         finally:
-            self._bring_to_rest()
+            if not self.stopped_by.startswith(ROBOT_HALT):
+                self._bring_to_rest()  # after a robot halt: nothing more into it
             self.link.pause()
             self.link.close()
             subscriber.close()
@@ -336,6 +355,15 @@ class _Run:
             t = float(state.values["timestamp"]) - self._t0
             if t > self.duration_s:
                 break
+            condition = self.supervisor.check(state.values)
+            if condition is not None:
+                resumed = self._robot_halted(condition, state, t)
+                if resumed is None:
+                    break
+                state = resumed
+                policy.reset(state.qd)
+                previous_ns = state.received_ns
+                continue
             scene = subscriber.poll()
             age = subscriber.age_ns(time.time_ns())
             if self.arm_link is not None:  # the other arms' capsules count too
@@ -427,6 +455,126 @@ class _Run:
             previous_ns = state.received_ns
         if self.stop.is_set():
             self.stopped_by = "signal"
+
+    def _robot_halted(
+        self, condition: RobotCondition, state: RobotState, t: float
+    ) -> RobotState | None:
+        """The robot stopped by itself: stop commanding; end, or wait and resume.
+
+        One STOP command with zero velocity goes out at once, so the registers
+        hold no motion if someone presses play. With ``on_robot_stop = exit``
+        the run ends (exit code 3); with ``wait`` (unless the program was
+        stopped or replaced: :data:`_ENDS_A_WAIT`) the controller waits for
+        the robot to be ready (:meth:`_wait_until_ready`) and resumes the task
+        where it stopped, from rest: the task clock is re-anchored at ``t``.
+
+        Returns:
+            The state to resume from, or None to end the run (``stopped_by``
+            says why).
+        """
+        halted_at = time.monotonic()
+        log.error("robot stopped at t = %.3f s: %s", t, condition.describe())
+        record: dict[str, Any] = {
+            "t_s": round(t, 3),
+            **condition.as_dict(),
+            "resumed_after_s": None,
+        }
+        self.robot_halts.append(record)
+        self._send(state.state_seq, (0.0,) * self.description.dof, cc.CommandMode.STOP)
+        if self.config.on_robot_stop == "exit" or condition.halt in _ENDS_A_WAIT:
+            self.stopped_by = f"{ROBOT_HALT}{condition.halt}"
+            return None
+        ready = self._wait_until_ready(state, condition, halted_at)
+        if ready is None:
+            return None
+        state = ready
+        waited_s = time.monotonic() - halted_at
+        record["resumed_after_s"] = round(waited_s, 3)
+        self._t0 = float(state.values["timestamp"]) - t
+        log.warning(
+            "robot ready again after %.1f s: resuming the task at t = %.3f s, from "
+            "rest",
+            waited_s,
+            t,
+        )
+        return state
+
+    def _wait_until_ready(
+        self, state: RobotState, condition: RobotCondition, since: float
+    ) -> RobotState | None:
+        """Hold still until the robot can be commanded again; its first state.
+
+        Every state gets a STOP command with zero velocity (it moves nothing and
+        keeps the program's RTDE watchdog fed while it is paused). A change of
+        condition is logged; a program the robot stopped on its way (an
+        emergency stop, a power loss) is uploaded again once the robot is
+        otherwise ready; the arm must be at rest.
+
+        Returns:
+            The first commandable state at rest; None (logged, ``stopped_by``
+            set) when still not ready after ``robot_wait_timeout_s`` or another
+            program took the robot.
+
+        Raises:
+            KeyboardInterrupt: Stopped while waiting.
+        """
+        timeout_s = self.config.robot_wait_timeout_s
+        deadline = since + timeout_s if timeout_s else math.inf
+        log.warning(
+            "waiting for the robot to be ready again (%s)",
+            f"up to {timeout_s:g} s" if timeout_s else "for ever",
+        )
+        zeros = (0.0,) * self.description.dof
+        current: RobotCondition | None = condition
+        next_note = time.monotonic() + _WAIT_NOTE_S
+        while True:
+            if self.stop.is_set():
+                raise KeyboardInterrupt
+            if time.monotonic() > deadline:
+                self.stopped_by = f"{ROBOT_HALT}{condition.halt}"
+                log.error(
+                    "the robot was not ready again within %g s%s: giving up",
+                    timeout_s,
+                    f" ({current.halt})" if current is not None else "",
+                )
+                return None
+            self._send(state.state_seq, zeros, cc.CommandMode.STOP)
+            state = self.link.receive_state()
+            now = self.supervisor.check(state.values)
+            if now != current:
+                if now is not None:
+                    log.warning("robot: %s", now.describe())
+                current = now
+            if now is not None and now.halt is Halt.PROGRAM_STOPPED:
+                self.link.upload_program()
+                state = self._until_program_plays(state)
+                current = self.supervisor.check(state.values)
+                continue
+            if now is not None and now.halt is Halt.PROGRAM_REPLACED:
+                self.stopped_by = f"{ROBOT_HALT}{now.halt}"
+                return None  # someone else took the robot: do not fight them
+            if now is None and max(abs(x) for x in state.qd) < RESUME_SPEED:
+                self.supervisor.reset()
+                return state
+            if time.monotonic() >= next_note:
+                next_note += _WAIT_NOTE_S
+                log.info(
+                    "still waiting for the robot (%.0f s)%s",
+                    time.monotonic() - since,
+                    f": {current.halt}" if current is not None else ": arm moving",
+                )
+
+    def _until_program_plays(self, state: RobotState) -> RobotState:
+        """After an upload: hold still until the program runs (bounded)."""
+        deadline = time.monotonic() + PROGRAM_START_TIMEOUT_S
+        zeros = (0.0,) * self.description.dof
+        while time.monotonic() < deadline:
+            self._send(state.state_seq, zeros, cc.CommandMode.STOP)
+            state = self.link.receive_state()
+            if self.supervisor.check(state.values) is None:
+                log.info("program %s running again", cc.PROGRAM_NAME)
+                break
+        return state
 
     def _send(self, seq: int, qd: Any, mode: cc.CommandMode) -> bool:
         """Send one command; False (and the error kept) if the link is gone."""
@@ -640,6 +788,7 @@ class _Run:
             "link_losses": self.link_losses,
             "reconnect_ms": self.reconnect_ms,
             "stopped_by": self.stopped_by,
+            "robot_halts": self.robot_halts,
             "arm_link": None if self.arm_link is None else self.arm_link.summary(),
             "version": project_version(),
             "config": {TABLE: effective_config(self.config)},

@@ -7,9 +7,10 @@ import logging
 import sys
 import threading
 from collections.abc import Sequence
+from typing import Final
 
 from controller import app, ideal
-from controller.config import MODES, ControllerConfig, load_config
+from controller.config import MODES, ON_ROBOT_STOP, ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.strategies import REGISTRY
 from protocol.process.config import (
@@ -38,6 +39,8 @@ examples:
 The controller sends the swerve_control program to the robot's port 30003 if it
 is not running, drives it one command per received state, and on exit (end of
 the scenario, Ctrl-C, any error) brings the arm to rest before it disconnects.
+When the robot stops by itself it stops commanding at once and says why, with
+the remedy. Exit codes: 0 done, 1 error, 2 bad usage, 3 the robot stopped.
 """
 
 
@@ -112,6 +115,20 @@ def _parser() -> argparse.ArgumentParser:
         "off shows the strategy's raw method",
     )
     p.add_argument(
+        "--on-robot-stop",
+        choices=ON_ROBOT_STOP,
+        help="when the robot stops by itself (protective, safeguard or emergency "
+        "stop, power, program stopped or paused): exit with code 3 (default), "
+        "or wait until it is ready and resume from rest",
+    )
+    p.add_argument(
+        "--replace-program",
+        action="store_true",
+        default=None,
+        help="stop another program playing on the robot and upload "
+        "swerve_control in its place (default: refuse)",
+    )
+    p.add_argument(
         "--list-strategies",
         action="store_true",
         help="print the registered strategy names, one per line, and exit",
@@ -151,11 +168,17 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
         "arm_listen": tuple(args.arm_listen) if args.arm_listen else None,
         "arm_connect": tuple(args.arm_connect) if args.arm_connect else None,
         "safety": None if args.safety is None else args.safety == "on",
+        "on_robot_stop": args.on_robot_stop,
+        "replace_program": args.replace_program,
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
     return load_config(
         args.config, overrides, sets=args.set, strategy_sets=args.strategy_set
     )
+
+
+EXIT_ROBOT_STOPPED: Final = 3
+"""Exit code of a run the robot ended by stopping itself (controller.supervision)."""
 
 
 def _start_gate(value: int | str | None) -> StartGate:
@@ -169,7 +192,12 @@ def _start_gate(value: int | str | None) -> StartGate:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run the controller; returns the exit code (0 ok, 1 error, 2 usage)."""
+    """Run the controller; returns the exit code.
+
+    0 the run ended (scenario over, or a signal), 1 an error, 2 bad usage,
+    :data:`EXIT_ROBOT_STOPPED` the robot stopped by itself (a safety stop,
+    power, the program stopped or paused: the log says which, with the remedy).
+    """
     parser = _parser()
     args = parser.parse_args(argv)
     if args.list_strategies:
@@ -196,4 +224,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ControllerError as exc:
         log.error("%s", exc)
         return 1
-    return 0 if summary["stopped_by"] in ("end of scenario", "signal") else 1
+    stopped_by = summary["stopped_by"]
+    if stopped_by.startswith(app.ROBOT_HALT):
+        return EXIT_ROBOT_STOPPED
+    return 0 if stopped_by in ("end of scenario", "signal") else 1

@@ -56,6 +56,7 @@ __all__ = [
 TABLE: Final = "controller"
 MODES: Final = tuple(m.value for m in Mode)
 TRANSPORTS: Final = ("tcp", "udp")
+ON_ROBOT_STOP: Final = ("exit", "wait")
 DEFAULT_FEED_CONNECT: Final = ("tcp/127.0.0.1:7447",)
 
 
@@ -125,6 +126,14 @@ class ControllerConfig:
             velocity times the data's age [m/s] (:mod:`controller.policy`).
         blocked_after_s: No task progress this long declares the task
             blocked: said in the log and the summary, and held still [s].
+        on_robot_stop: What to do when the robot stops by itself (a safety
+            stop, power, the program stopped or paused from the pendant;
+            :mod:`controller.supervision`): ``exit`` (exit code 3) or
+            ``wait`` until it is ready again and resume from rest.
+        robot_wait_timeout_s: With ``on_robot_stop = wait``, give up (exit
+            code 3) after waiting this long [s]; 0 = wait for ever.
+        replace_program: At start, stop another program that is playing and
+            upload ``swerve_control`` in its place; false refuses.
     """
 
     robot_host: str = "127.0.0.1"
@@ -164,6 +173,9 @@ class ControllerConfig:
     safety: bool = True
     stale_speed_bound: float = 0.25
     blocked_after_s: float = 1.0
+    on_robot_stop: str = "exit"
+    robot_wait_timeout_s: float = 600.0
+    replace_program: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -187,6 +199,11 @@ class ControllerConfig:
             )
         if self.transport not in TRANSPORTS:
             raise ConfigError(f"{TABLE}.transport", f"one of {', '.join(TRANSPORTS)}")
+        if self.on_robot_stop not in ON_ROBOT_STOP:
+            raise ConfigError(
+                f"{TABLE}.on_robot_stop",
+                f"one of {', '.join(ON_ROBOT_STOP)}, got {self.on_robot_stop!r}",
+            )
         positive = {
             "frequency_hz": self.frequency_hz,
             "stale_after_s": self.stale_after_s,
@@ -212,7 +229,11 @@ class ControllerConfig:
                     f"{TABLE}.arm_connect",
                     f"not a zenoh endpoint (like tcp/127.0.0.1:7448): {endpoint!r}",
                 )
-        for key in ("reconnect_timeout_s", "resubscribe_after_s"):
+        for key in (
+            "reconnect_timeout_s",
+            "resubscribe_after_s",
+            "robot_wait_timeout_s",
+        ):
             if not getattr(self, key) >= 0:
                 raise ConfigError(f"{TABLE}.{key}", "must be >= 0")
         if self.settle_s < 0 or self.status_interval_s < 0:

@@ -13,10 +13,12 @@ expect"): ``V`` (protocol 2), ``v``, one output recipe with the state and the
 swerve channel outputs, one input recipe with the command registers (both
 sized by the arm's joint count: exactly the standard map for six joints, the
 extension of :mod:`protocol.rtde.command_channel` otherwise) (``IN_USE`` means
-another client owns them: a clear error), then the program: if
+another client owns them: a clear error), then ``S`` and the program: if
 ``swerve_control`` is not running the link sends ``protocol.rtde.urscript``'s
-program to the script port (30003) and waits for ``runtime_state`` PLAYING,
-then ``S``.
+program to the script port (30003) and waits for ``runtime_state`` PLAYING.
+It uploads only to a robot that can run it (:mod:`controller.supervision`:
+no safety stop, powered, brakes released; otherwise it refuses in words with
+the remedy), and replaces another program that is playing only when asked to.
 
 The same code serves TCP (what a real UR offers) and the emulator's UDP
 extension (one package per datagram).
@@ -37,6 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.errors import RobotLinkError
+from controller.supervision import Halt, condition_of
 from protocol.rtde import (
     ConnectionClosed,
     ControlPackagePause,
@@ -67,7 +70,8 @@ __all__ = ["STATE_FIELDS", "RobotState", "RtdeLink", "state_fields"]
 
 log = logging.getLogger(__name__)
 
-RUNTIME_PLAYING: Final = 2
+_UPLOADABLE: Final = frozenset({Halt.PROGRAM_STOPPED, Halt.PROGRAM_REPLACED})
+"""At start, the program is uploaded only when the robot is otherwise ready."""
 UDP_RETRY_S: Final = 0.2
 """Over UDP, send a setup request again after this long without a reply [s]."""
 _SETUP_REPLIES: Final = (
@@ -270,36 +274,49 @@ class RtdeLink:
             ".".join(map(str, self.version)),
         )
 
-    def start(self, *, program_timeout_s: float = 5.0) -> RobotState:
+    def start(
+        self, *, program_timeout_s: float = 5.0, replace_program: bool = False
+    ) -> RobotState:
         """Start the stream, upload the program if needed; returns the first state.
 
+        Args:
+            program_timeout_s: How long the uploaded program may take to run [s].
+            replace_program: Upload even while another program plays (it is
+                stopped); otherwise that is refused.
+
         Raises:
-            RobotLinkError: the stream did not start or the program did not run.
+            RobotLinkError: the stream did not start; the robot cannot run a
+                program (a safety stop, not powered, brakes on: said in words
+                with the remedy, :mod:`controller.supervision`); another
+                program plays; or the program did not run in time.
         """
         reply = self._request(ControlPackageStart(), ControlPackageStartReply)
         if not isinstance(reply, ControlPackageStartReply) or not reply.accepted:
             raise RobotLinkError("the robot refused to start the output stream")
         state = self.receive_state()
-        if state.values["runtime_state"] == RUNTIME_PLAYING and state.values.get(
-            cc.PROGRAM_STATUS_REGISTER
-        ):
+        condition = condition_of(state.values)
+        if condition is None:
             log.info("program %s already running", cc.PROGRAM_NAME)
             return state
+        if condition.halt is Halt.PROGRAM_REPLACED and not replace_program:
+            raise RobotLinkError(
+                f"another program is playing on the robot; {cc.PROGRAM_NAME} "
+                "replaces it only with replace_program (--replace-program)"
+            )
+        if condition.halt not in _UPLOADABLE:
+            raise RobotLinkError(
+                f"the robot cannot run {cc.PROGRAM_NAME}: {condition.describe()}"
+            )
         self.upload_program()
         deadline = time.monotonic() + program_timeout_s
-        while not (
-            state.values["runtime_state"] == RUNTIME_PLAYING
-            and state.values[cc.PROGRAM_STATUS_REGISTER] != cc.ProgramStatus.NOT_RUNNING
-        ):
+        while condition is not None:
             if time.monotonic() > deadline:
                 raise RobotLinkError(
                     f"program {cc.PROGRAM_NAME} did not start within "
-                    f"{program_timeout_s} s (runtime_state "
-                    f"{state.values['runtime_state']}, robot_mode "
-                    f"{state.values['robot_mode']}, safety_mode "
-                    f"{state.values['safety_mode']})"
+                    f"{program_timeout_s:g} s: {condition.describe()}"
                 )
             state = self.receive_state()
+            condition = condition_of(state.values)
         log.info("program %s running", cc.PROGRAM_NAME)
         return state
 

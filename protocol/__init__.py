@@ -15,6 +15,8 @@ over it.
   the upper RTDE registers (the register map).
 * :mod:`protocol.rtde.urscript`: the URScript program that implements that
   channel on a real arm, as text.
+* :mod:`protocol.rtde.robot_status`: UR's robot mode, safety mode and runtime
+  state enums, as the arm reports them.
 
 ``wire/``: the schemas of what travels on zenoh (:mod:`protocol.wire.obstacles`,
 :mod:`protocol.wire.feed_description`, :mod:`protocol.wire.keys`).

@@ -453,6 +453,21 @@ class Arm:
         self._mode = CommandedMode.MOVEJ
         return True
 
+    def protective_stop_now(self, reason: str) -> None:
+        """Enter a protective stop at once (a stop the arm's safety system raised).
+
+        The emulator's trigger for what it cannot detect itself (a force
+        limit, a collision it does not model): every joint brakes at its
+        acceleration limit, as after a position-limit stop. No-op when already
+        stopped.
+        """
+        if self._protective_stop:
+            return
+        self._protective_stop = True
+        self._protective_stop_reason = reason
+        self.protective_stop_count += 1
+        self._mode = CommandedMode.IDLE
+
     def unlock_protective_stop(self) -> bool:
         """Clear a protective stop once the arm is at rest.
 

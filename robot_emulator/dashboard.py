@@ -46,13 +46,17 @@ Unverified wording (decided here, not seen from a real controller):
 
 from __future__ import annotations
 
+import enum
 import posixpath
 import re
 from collections.abc import Callable
 from functools import partial
 from typing import Final, Protocol
 
+from protocol.rtde.robot_status import SAFETY_STATUS_LAST, RobotMode, SafetyMode
+
 __all__ = [
+    "EMULATOR_PREFIX",
     "NO_PROGRAM_NAME",
     "ROBOT_MODE_NAMES",
     "SAFETY_MODE_NAMES",
@@ -60,6 +64,7 @@ __all__ = [
     "WELCOME",
     "DashboardBackend",
     "DashboardSession",
+    "EmulatorEvent",
 ]
 
 WELCOME: Final = "Connected: Universal Robots Dashboard Server\n"
@@ -68,49 +73,41 @@ WELCOME: Final = "Connected: Universal Robots Dashboard Server\n"
 NO_PROGRAM_NAME: Final = "<unnamed>"
 """How ``programState`` and ``isProgramSaved`` name a missing program."""
 
-ROBOT_MODE_NAMES: Final[dict[int, str]] = {
-    -1: "NO_CONTROLLER",
-    0: "DISCONNECTED",
-    1: "CONFIRM_SAFETY",
-    2: "BOOTING",
-    3: "POWER_OFF",
-    4: "POWER_ON",
-    5: "IDLE",
-    6: "BACKDRIVE",
-    7: "RUNNING",
-    8: "UPDATING_FIRMWARE",
-}
+ROBOT_MODE_NAMES: Final[dict[int, str]] = {m.value: m.name for m in RobotMode}
 """UR's ``robot_mode`` enum (URCL ``datatypes.h RobotMode``)."""
 
 SAFETY_STATUS_NAMES: Final[dict[int, str]] = {
-    1: "NORMAL",
-    2: "REDUCED",
-    3: "PROTECTIVE_STOP",
-    4: "RECOVERY",
-    5: "SAFEGUARD_STOP",
-    6: "SYSTEM_EMERGENCY_STOP",
-    7: "ROBOT_EMERGENCY_STOP",
-    8: "VIOLATION",
-    9: "FAULT",
-    10: "VALIDATE_JOINT_ID",
-    11: "UNDEFINED_SAFETY_MODE",
-    12: "AUTOMATIC_MODE_SAFEGUARD_STOP",
-    13: "SYSTEM_THREE_POSITION_ENABLING_STOP",
+    m.value: m.name for m in SafetyMode if m <= SAFETY_STATUS_LAST
 }
 """UR's ``safety_status`` enum, 5.4+ (URCL ``datatypes.h SafetyStatus``)."""
 
-SAFETY_MODE_NAMES: Final[dict[int, str]] = {
-    **SAFETY_STATUS_NAMES,
-    14: "TP_THREE_POSITION_ENABLING_STOP",
-    15: "IMMI_EMERGENCY_STOP",
-    16: "IMMI_SAFEGUARD_STOP",
-    17: "PROFISAFE_WAITING_FOR_PARAMETERS",
-    18: "PROFISAFE_AUTOMATIC_MODE_SAFEGUARD_STOP",
-    19: "PROFISAFE_SAFEGUARD_STOP",
-    20: "PROFISAFE_EMERGENCY_STOP",
-    22: "SAFETY_API_SAFEGUARD_STOP",
-}
+SAFETY_MODE_NAMES: Final[dict[int, str]] = {m.value: m.name for m in SafetyMode}
 """UR's ``safety_mode`` enum (URCL ``datatypes.h SafetyMode``; 21 is unused)."""
+
+EMULATOR_PREFIX: Final = "emulator"
+"""Commands ``emulator <event>`` exist on the emulator only (a real Dashboard
+Server answers ``could not understand``): they raise what a real cell raises
+and the emulator cannot see, so that each robot stop has a test."""
+
+
+class EmulatorEvent(enum.StrEnum):
+    """What ``emulator <event>`` makes happen (emulator-only)."""
+
+    PROTECTIVE_STOP = "protective stop"
+    """The arm's safety system stops it (as on a force limit or a collision)."""
+    SAFEGUARD_STOP = "safeguard stop"
+    """A safeguard input opens (light curtain, door)."""
+    SAFEGUARD_RESET = "safeguard reset"
+    """The safeguard input closes again."""
+    EMERGENCY_STOP = "emergency stop"
+    """The emergency-stop button is pressed."""
+    EMERGENCY_RELEASE = "emergency release"
+    """The emergency-stop button is released."""
+    LOCAL_CONTROL = "local control"
+    """The pendant switches to Local control (the script port refuses programs)."""
+    REMOTE_CONTROL = "remote control"
+    """The pendant switches back to Remote control."""
+
 
 _UNLOCK_REFUSED: Final = (
     "Cannot unlock protective stop until 5s after occurrence. "
@@ -251,6 +248,10 @@ class DashboardBackend(Protocol):
         """Shut the controller down (``shutdown``)."""
         ...
 
+    def emulator_trigger(self, event: EmulatorEvent) -> None:
+        """Make ``event`` happen (``emulator <event>``; the emulator only)."""
+        ...
+
 
 def _enum_name(table: dict[int, str], value: int, what: str) -> str:
     try:
@@ -313,6 +314,10 @@ class DashboardSession:
             "shutdown": partial(_do, b.shutdown, "Shutting down"),
             "restart safety": partial(_do, b.restart_safety, "Restarting safety"),
         }
+        for event in EmulatorEvent:
+            self._simple[f"{EMULATOR_PREFIX} {event}"] = partial(
+                _do, partial(b.emulator_trigger, event), f"Emulator: {event}"
+            )
 
     def welcome(self) -> str:
         """The line to send as soon as the client connects."""

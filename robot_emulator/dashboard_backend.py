@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import logging
 
-from robot_emulator.robot import Robot, RobotMode, RuntimeState, SafetyMode
+from protocol.rtde.robot_status import RobotMode, RuntimeState, SafetyMode
+from robot_emulator.dashboard import EmulatorEvent
+from robot_emulator.robot import Robot
 
 __all__ = ["RobotDashboardBackend"]
 
@@ -18,12 +20,16 @@ class RobotDashboardBackend:
     ``load`` and ``play`` can only resume a paused program.
     """
 
-    remote_control = True
     operational_mode = "AUTOMATIC"
     loaded_program: str | None = None
 
     def __init__(self, robot: Robot) -> None:
         self.robot = robot
+
+    @property
+    def remote_control(self) -> bool:
+        """Remote control (else Local: the script port refuses programs)."""
+        return self.robot.remote_control
 
     @property
     def polyscope_version(self) -> tuple[int, int, int, int]:
@@ -71,7 +77,13 @@ class RobotDashboardBackend:
         return self.robot.runtime_state is RuntimeState.PAUSED
 
     def power_on(self) -> None:
-        """Power on: the arm is powered with brakes engaged (IDLE)."""
+        """Power on: the arm is powered with brakes engaged (IDLE).
+
+        Not while the emergency stop is pressed (the arm stays off).
+        """
+        if self.robot.safety_mode is SafetyMode.ROBOT_EMERGENCY_STOP:
+            log.warning("power on refused: the emergency stop is pressed")
+            return
         self.robot.robot_mode = max(self.robot.robot_mode, RobotMode.IDLE)
 
     def power_off(self) -> None:
@@ -80,15 +92,22 @@ class RobotDashboardBackend:
         self.robot.robot_mode = RobotMode.POWER_OFF
 
     def brake_release(self) -> None:
-        """Release the brakes: the arm is ready to move (RUNNING)."""
+        """Release the brakes: the arm is ready to move (RUNNING).
+
+        Powers the arm on first, as UR's does; not while the emergency stop
+        is pressed.
+        """
+        if self.robot.safety_mode is SafetyMode.ROBOT_EMERGENCY_STOP:
+            log.warning("brake release refused: the emergency stop is pressed")
+            return
         self.robot.robot_mode = RobotMode.RUNNING
 
     def play(self) -> bool:
-        """Resume a paused program, unless the arm is protectively stopped."""
+        """Resume a paused program, unless the arm is stopped by its safety system."""
         robot = self.robot
         if (
             robot.program is None
-            or robot.safety_mode is SafetyMode.PROTECTIVE_STOP
+            or robot.safety_mode not in (SafetyMode.NORMAL, SafetyMode.REDUCED)
             or robot.robot_mode is not RobotMode.RUNNING
         ):
             return False
@@ -138,3 +157,20 @@ class RobotDashboardBackend:
     def shutdown(self) -> None:
         """Not emulated: the process keeps running (stop it with SIGTERM)."""
         log.warning("dashboard shutdown requested; ignored by the emulator")
+
+    def emulator_trigger(self, event: EmulatorEvent) -> None:
+        """What a real cell raises and the emulator cannot see (emulator-only)."""
+        robot = self.robot
+        log.info("dashboard: emulator %s", event)
+        if event is EmulatorEvent.PROTECTIVE_STOP:
+            robot.protective_stop_now("triggered on the dashboard (emulator)")
+        elif event is EmulatorEvent.SAFEGUARD_STOP:
+            robot.open_safeguard()
+        elif event is EmulatorEvent.SAFEGUARD_RESET:
+            robot.close_safeguard()
+        elif event is EmulatorEvent.EMERGENCY_STOP:
+            robot.press_emergency_stop()
+        elif event is EmulatorEvent.EMERGENCY_RELEASE:
+            robot.release_emergency_stop()
+        else:
+            robot.remote_control = event is EmulatorEvent.REMOTE_CONTROL

@@ -27,7 +27,6 @@ recipe it set up successfully; another connection asking for one of them gets
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 from array import array
@@ -49,6 +48,7 @@ from protocol.rtde import (
 )
 from protocol.rtde import command_channel as cc
 from protocol.rtde.command_channel import CLEARANCE_REGISTER
+from protocol.rtde.robot_status import RobotMode, RuntimeState, SafetyMode
 from protocol.wire.obstacles import Obstacle
 from protocol.world.robots import RobotDescription
 from robot_emulator.arm import Arm
@@ -67,9 +67,6 @@ __all__ = [
     "Program",
     "Robot",
     "RobotIdentity",
-    "RobotMode",
-    "RuntimeState",
-    "SafetyMode",
 ]
 
 log = logging.getLogger(__name__)
@@ -85,46 +82,23 @@ SEND_TIME_HISTORY: Final = 4096
 JOINT_MODE_RUNNING: Final = 253
 
 
-class RobotMode(enum.IntEnum):
-    """``robot_mode`` (URCL ``datatypes.h``)."""
-
-    NO_CONTROLLER = -1
-    DISCONNECTED = 0
-    CONFIRM_SAFETY = 1
-    BOOTING = 2
-    POWER_OFF = 3
-    POWER_ON = 4
-    IDLE = 5
-    BACKDRIVE = 6
-    RUNNING = 7
-
-
-class SafetyMode(enum.IntEnum):
-    """``safety_mode`` / ``safety_status`` values used here."""
-
-    NORMAL = 1
-    REDUCED = 2
-    PROTECTIVE_STOP = 3
-
-
-class RuntimeState(enum.IntEnum):
-    """``runtime_state`` (ur_rtde ``RuntimeState``)."""
-
-    STOPPING = 0
-    STOPPED = 1
-    PLAYING = 2
-    PAUSING = 3
-    PAUSED = 4
-    RESUMING = 5
-
-
 # robot_status_bits and safety_status_bits (RTDE guide outputs table)
 _SEQ_MASK: Final = 0x7FFFFFFF
 _STATUS_POWER_ON: Final = 1 << 0
 _STATUS_PROGRAM_RUNNING: Final = 1 << 1
 _SAFETY_BIT_NORMAL: Final = 1 << 0
-_SAFETY_BIT_PROTECTIVE_STOP: Final = 1 << 2
 _SAFETY_BIT_STOPPED_DUE_TO_SAFETY: Final = 1 << 10
+_SAFETY_BITS_EMERGENCY: Final = (1 << 6) | (1 << 7)  # robot e-stop, e-stopped
+_SAFETY_BITS: Final[dict[SafetyMode, int]] = {
+    SafetyMode.NORMAL: _SAFETY_BIT_NORMAL,
+    SafetyMode.PROTECTIVE_STOP: 1 << 2 | _SAFETY_BIT_STOPPED_DUE_TO_SAFETY,
+    SafetyMode.SAFEGUARD_STOP: 1 << 4 | _SAFETY_BIT_STOPPED_DUE_TO_SAFETY,
+    SafetyMode.ROBOT_EMERGENCY_STOP: _SAFETY_BITS_EMERGENCY
+    | _SAFETY_BIT_STOPPED_DUE_TO_SAFETY,
+}
+"""``safety_status_bits`` (RTDE guide): bit 2 protective stopped, 4 safeguard
+stopped, 6 robot emergency stopped, 7 emergency stopped, 10 stopped due to
+safety."""
 
 _ZERO: Final[dict[DataType, Value]] = {
     DataType.BOOL: False,
@@ -244,6 +218,8 @@ class Robot:
         self.program_paused = False
         self.robot_mode = RobotMode.RUNNING
         self.safety_mode = SafetyMode.NORMAL
+        self.remote_control = True
+        """Remote control (the pendant's setting): in Local the script port refuses."""
         self.protective_stop_tick: int | None = None
         self.latency = LatencyLog()
         self.clearance_monitor = ClearanceMonitor(description)
@@ -502,6 +478,54 @@ class Robot:
         if self.program is not None:
             self.program_paused = True  # PolyScope pauses the program
 
+    # ------------------------------------------- stops from outside the arm
+    # What a real cell raises and the emulator cannot detect: its triggers are
+    # emulator-only dashboard commands (robot_emulator.dashboard,
+    # EMULATOR_COMMANDS); how the robot then behaves follows UR's.
+    def protective_stop_now(self, reason: str) -> None:
+        """A protective stop (e.g. a force limit): brake at the limits, pause."""
+        if self.arm.protective_stop:
+            return
+        self.arm.protective_stop_now(reason)
+        self._enter_protective_stop()
+
+    def open_safeguard(self) -> None:
+        """A safeguard input opened: a controlled stop, the program paused.
+
+        Category 2, as UR's: the arm decelerates at the program-stop
+        deceleration and stays powered; motion resumes only after the input
+        closes and the program is played again.
+        """
+        if self.safety_mode is not SafetyMode.NORMAL:
+            return
+        self.safety_mode = SafetyMode.SAFEGUARD_STOP
+        log.warning("safeguard stop: a safeguard input opened")
+        if self.program is not None:
+            self.program_paused = True
+        self.arm.stopj(self.description.program_stop_deceleration)
+
+    def close_safeguard(self) -> None:
+        """The safeguard input closed (automatic reset); the program stays paused."""
+        if self.safety_mode is SafetyMode.SAFEGUARD_STOP:
+            self.safety_mode = SafetyMode.NORMAL
+            log.info("safeguard reset")
+
+    def press_emergency_stop(self) -> None:
+        """The arm's emergency-stop button: program stopped, arm braked, power off."""
+        if self.safety_mode is SafetyMode.ROBOT_EMERGENCY_STOP:
+            return
+        log.warning("emergency stop pressed")
+        self.stop_program(reason="emergency stop")
+        self.arm.stopj(float(np.max(self.description.qdd_max)))
+        self.safety_mode = SafetyMode.ROBOT_EMERGENCY_STOP
+        self.robot_mode = RobotMode.POWER_OFF
+
+    def release_emergency_stop(self) -> None:
+        """Release the button: safety normal, the arm still powered off."""
+        if self.safety_mode is SafetyMode.ROBOT_EMERGENCY_STOP:
+            self.safety_mode = SafetyMode.NORMAL
+            log.info("emergency stop released; power on and release the brakes")
+
     def unlock_protective_stop(self) -> bool:
         """Clear a protective stop once the arm is at rest (dashboard command)."""
         if self.safety_mode is not SafetyMode.PROTECTIVE_STOP:
@@ -544,14 +568,11 @@ class Robot:
             self.kinematics.elbow_velocity(arm.q, arm.qd).tolist()
         )
         v["robot_mode"] = int(self.robot_mode)
-        stopped = self.safety_mode is SafetyMode.PROTECTIVE_STOP
         v["safety_mode"] = int(self.safety_mode)
         if "safety_status" in v:
             v["safety_status"] = int(self.safety_mode)
-        v["safety_status_bits"] = (
-            _SAFETY_BIT_PROTECTIVE_STOP | _SAFETY_BIT_STOPPED_DUE_TO_SAFETY
-            if stopped
-            else _SAFETY_BIT_NORMAL
+        v["safety_status_bits"] = _SAFETY_BITS.get(
+            self.safety_mode, _SAFETY_BIT_STOPPED_DUE_TO_SAFETY
         )
         runtime = self.runtime_state
         v["runtime_state"] = int(runtime)

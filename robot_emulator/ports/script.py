@@ -12,6 +12,7 @@ import selectors
 import socket
 from typing import Final
 
+from protocol.rtde.robot_status import RobotMode
 from robot_emulator.config import EmulatorConfig
 from robot_emulator.ports.base import RECV_SIZE, Ready, ServerStats, close_socket
 from robot_emulator.programs import (
@@ -21,7 +22,7 @@ from robot_emulator.programs import (
 )
 from robot_emulator.programs.swerve import SwerveProgram
 from robot_emulator.programs.ur_rtde import URRtdeProgram
-from robot_emulator.robot import Robot, RobotMode
+from robot_emulator.robot import Robot
 
 __all__ = ["MAX_SCRIPT_BYTES", "ScriptPort"]
 
@@ -97,6 +98,14 @@ class ScriptPort:
     def _run_program(self, text: str, peer: str) -> None:
         robot = self._robot
         name = parse_program_name(text)
+        if not robot.remote_control:
+            log.warning(
+                "program %s from %s refused: the robot is in Local control "
+                "(switch the pendant to Remote control)",
+                name,
+                peer,
+            )
+            return
         if robot.arm.protective_stop:
             log.warning("program %s from %s refused: protective stop", name, peer)
             return

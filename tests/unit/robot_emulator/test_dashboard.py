@@ -13,6 +13,7 @@ from robot_emulator.dashboard import (
     SAFETY_STATUS_NAMES,
     DashboardBackend,
     DashboardSession,
+    EmulatorEvent,
 )
 
 UNLOCK_REFUSED = (
@@ -91,6 +92,9 @@ class FakeBackend:
 
     def shutdown(self) -> None:
         self.calls.append(("shutdown",))
+
+    def emulator_trigger(self, event: EmulatorEvent) -> None:
+        self.calls.append(("emulator", str(event)))
 
 
 def _as_backend(backend: FakeBackend) -> DashboardBackend:
@@ -452,3 +456,22 @@ def test_urcl_response_patterns(backend: FakeBackend) -> None:
     for command, pattern in patterns:
         reply = session.handle_line(command)
         assert re.fullmatch(pattern, reply.rstrip("\n")), (command, reply)
+
+
+@pytest.mark.parametrize("event", list(EmulatorEvent))
+def test_emulator_commands_trigger_what_a_cell_would_raise(
+    session: DashboardSession, backend: FakeBackend, event: EmulatorEvent
+) -> None:
+    assert session.handle_line(f"Emulator  {str(event).upper()}\r\n") == (
+        f"Emulator: {event}\n"
+    )
+    assert backend.calls == [("emulator", str(event))]
+
+
+def test_an_unknown_emulator_event_is_not_understood(
+    session: DashboardSession, backend: FakeBackend
+) -> None:
+    assert session.handle_line("emulator fire alarm") == (
+        "could not understand: 'emulator fire alarm'\n"
+    )
+    assert backend.calls == []

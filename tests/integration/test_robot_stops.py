@@ -1,0 +1,300 @@
+"""The controller against a robot that stops by itself (docs/real-robot.md).
+
+Emulator, feed and controller as three processes on loopback; the stops come
+from the emulator's dashboard: UR's own commands (``stop``, ``pause``, ``power
+off``) and the emulator-only triggers for what a cell raises (``emulator
+protective stop``, ``emulator safeguard stop``, ``emulator emergency stop``).
+Each time the controller must stop commanding at once, say what happened with
+the remedy, leave zero velocity in the registers, and exit with 3; or, with
+``--on-robot-stop wait``, resume from rest once the robot is ready again.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from protocol.rtde import command_channel as cc
+from tests.support.processes import REPO, EmulatorProcess
+from tests.support.rtde_client import RtdeTestClient
+
+EXIT_ROBOT_STOPPED = 3
+CASE2 = ("--scenario", "case2", "--set", "q0=0,-1.9,1.9,-1.57,-1.57,0")
+"""The emulator at case 2's start pose, with its ground truth (a static sphere)."""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+class _Process:
+    """A project process with its stderr collected line by line."""
+
+    def __init__(self, args: Sequence[str], log: Path) -> None:
+        self.lines: list[str] = []
+        self._log = log
+        self.proc = subprocess.Popen(
+            [sys.executable, *args],
+            cwd=REPO,
+            stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stderr is not None
+        with open(self._log, "w", encoding="utf-8") as out:
+            for line in self.proc.stderr:
+                self.lines.append(line.rstrip("\n"))
+                out.write(line)
+
+    def wait_for(self, pattern: str, timeout_s: float = 20.0) -> str:
+        regex = re.compile(pattern)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                if regex.search(line):
+                    return line
+            if self.proc.poll() is not None and not self._reader.is_alive():
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no line matching {pattern!r}:\n{self.text()}")
+
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait(self, timeout_s: float) -> int:
+        code = self.proc.wait(timeout_s)
+        self._reader.join(2.0)
+        return code
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+
+
+class Cell:
+    """An emulator, a feed that never ends, and a controller driving case 2."""
+
+    def __init__(self, tmp: Path, emulator: EmulatorProcess) -> None:
+        self.tmp = tmp
+        self.emu = emulator
+        self.feed_port = _free_port()
+        self.feed = _Process(
+            [
+                *("-m", "obstacle_feed", "--scenario", "case2", "--duration", "0"),
+                *("--listen", f"tcp/127.0.0.1:{self.feed_port}"),
+            ],
+            tmp / "feed.log",
+        )
+        self.feed.wait_for("ready: publishing")
+        self.controller: _Process | None = None
+
+    def start_controller(self, *extra: str) -> _Process:
+        emu = self.emu
+        self.controller = _Process(
+            [
+                *("-m", "controller", "--scenario", "case2", "--out", str(self.tmp)),
+                *("--robot-host", emu.host, "--rtde-port", str(emu.port())),
+                *("--script-port", str(emu.port("script"))),
+                *("--feed-connect", f"tcp/127.0.0.1:{self.feed_port}"),
+                *extra,
+            ],
+            self.tmp / "controller.log",
+        )
+        return self.controller
+
+    def dashboard(self, *commands: str) -> list[str]:
+        emu = self.emu
+        with socket.create_connection((emu.host, emu.port("dashboard")), 5) as s:
+            f = s.makefile("rw", newline="\n")
+            f.readline()
+            replies = []
+            for command in commands:
+                f.write(command + "\n")
+                f.flush()
+                replies.append(f.readline().rstrip("\n"))
+            return replies
+
+    def summary(self) -> dict[str, Any]:
+        result: dict[str, Any] = json.loads(
+            (self.tmp / "controller_summary.json").read_text()
+        )
+        return result
+
+    def command_registers(self) -> tuple[int, list[float]]:
+        """The command registers as the robot holds them: mode and velocities."""
+        names = [cc.CMD_MODE_REGISTER, *cc.QD_REGISTERS]
+        with RtdeTestClient(self.emu.host, self.emu.port()) as client:
+            client.handshake()
+            assert client.setup_outputs(names, 10.0).accepted
+            assert client.start()
+            values = client.receive()
+        return int(values[names[0]]), [float(values[n]) for n in names[1:]]
+
+    def close(self) -> None:
+        if self.controller is not None:
+            self.controller.stop()
+        self.feed.stop()
+
+
+@pytest.fixture
+def cell(tmp_path: Path) -> Iterator[Cell]:
+    with EmulatorProcess(CASE2) as emu:
+        c = Cell(tmp_path, emu)
+        try:
+            yield c
+        finally:
+            c.close()
+
+
+def _moving(cell: Cell, controller: _Process) -> None:
+    """Wait until the task runs (the first status line comes 1 s in)."""
+    controller.wait_for(r"program swerve_control running")
+    controller.wait_for(r"status: t [1-9]")
+
+
+@pytest.mark.parametrize(
+    ("command", "halt", "words"),
+    [
+        ("emulator protective stop", "protective stop", "`unlock protective stop`"),
+        ("emulator safeguard stop", "safeguard stop", "a safeguard input is open"),
+        ("emulator emergency stop", "emergency stop", "release the emergency-stop"),
+        ("stop", "program stopped", "start the controller again"),
+        ("pause", "program paused", "`play` resumes it"),
+        ("power off", "arm not running", "`power on` then `brake release`"),
+    ],
+)
+def test_a_robot_stop_ends_the_run_in_words_with_zero_velocity_left(
+    cell: Cell, command: str, halt: str, words: str
+) -> None:
+    controller = cell.start_controller()
+    _moving(cell, controller)
+    cell.dashboard(command)
+    assert controller.wait(15.0) == EXIT_ROBOT_STOPPED, controller.text()
+    line = controller.wait_for(rf"robot stopped at t = [\d.]+ s: {halt} \(")
+    assert words in line
+    s = cell.summary()
+    assert s["stopped_by"] == f"robot: {halt}"
+    [record] = s["robot_halts"]
+    assert record["halt"] == halt and record["resumed_after_s"] is None
+    assert record["t_s"] > 0.5
+    assert words in record["remedy"]
+    # The registers hold a STOP at zero velocity: play moves nothing.
+    mode, qd = cell.command_registers()
+    assert mode == cc.CommandMode.STOP
+    assert qd == [0.0] * 6
+    # Nothing was commanded into the stopped robot: the controller's last
+    # cycle is the halt's (its one STOP command is outside the cycle log).
+    with np.load(cell.tmp / "cycles.npz") as c:
+        assert float(c["t"][-1]) <= record["t_s"] + 1e-9
+
+
+def test_with_wait_it_resumes_from_rest_after_the_stop_is_cleared(
+    cell: Cell,
+) -> None:
+    controller = cell.start_controller("--on-robot-stop", "wait")
+    _moving(cell, controller)
+    cell.dashboard("emulator protective stop")
+    controller.wait_for("waiting for the robot to be ready again")
+    time.sleep(0.5)  # at rest, as unlocking needs
+    assert cell.dashboard("unlock protective stop", "play") == [
+        "Protective stop releasing",
+        "Starting program",
+    ]
+    controller.wait_for(r"resuming the task at t = [\d.]+ s, from rest")
+    assert controller.wait(30.0) == 0, controller.text()
+    s = cell.summary()
+    assert s["stopped_by"] == "end of scenario"
+    assert s["goal_reached"], s["final_position_error_m"]
+    assert s["min_clearance_reported_m"] > 0.05  # the sphere, avoided as ever
+    [record] = s["robot_halts"]
+    assert record["halt"] == "protective stop"
+    assert record["resumed_after_s"] >= 0.5
+    with np.load(cell.tmp / "cycles.npz") as c:
+        t, qd_cmd, qd = c["t"], c["qd_cmd"], c["qd"]
+    # The task clock was held: no cycle jumps past the halt's instant.
+    assert np.all(np.diff(t) < 0.05)
+    resume = int(np.flatnonzero(t > record["t_s"])[0])
+    assert np.abs(qd[resume]).max() < 0.01, "resumed from rest"
+    assert np.abs(qd_cmd[resume]).max() < 0.1, "no jump on resuming"
+
+
+def test_wait_gives_up_after_its_timeout_with_exit_3(cell: Cell) -> None:
+    controller = cell.start_controller(
+        "--on-robot-stop", "wait", "--set", "robot_wait_timeout_s=1.5"
+    )
+    _moving(cell, controller)
+    cell.dashboard("emulator safeguard stop")
+    assert controller.wait(15.0) == EXIT_ROBOT_STOPPED, controller.text()
+    controller.wait_for(r"not ready again within 1.5 s \(safeguard stop\): giving up")
+    assert cell.summary()["stopped_by"] == "robot: safeguard stop"
+
+
+def test_a_powered_off_robot_is_refused_at_start_with_the_remedy(cell: Cell) -> None:
+    assert cell.dashboard("power off") == ["Powering off"]
+    controller = cell.start_controller()
+    assert controller.wait(20.0) == 1, controller.text()
+    line = controller.wait_for("the robot cannot run swerve_control")
+    assert "arm not running (safety mode NORMAL, robot mode POWER_OFF" in line
+    assert "`power on` then `brake release`" in line
+    assert "sent program" not in controller.text()
+
+
+def test_another_program_is_replaced_only_when_asked(tmp_path: Path) -> None:
+    with EmulatorProcess([*CASE2, "--program", "rtde_control"]) as emu:
+        cell = Cell(tmp_path, emu)
+        try:
+            refused = cell.start_controller()
+            assert refused.wait(20.0) == 1, refused.text()
+            refused.wait_for("another program is playing on the robot")
+            assert "sent program" not in refused.text()
+            replacing = cell.start_controller("--replace-program", "--duration", "1")
+            assert replacing.wait(30.0) == 0, replacing.text()
+            replacing.wait_for("program swerve_control running")
+        finally:
+            cell.close()
+
+
+def test_with_wait_an_emergency_stop_resumes_with_the_program_uploaded_again(
+    cell: Cell,
+) -> None:
+    controller = cell.start_controller("--on-robot-stop", "wait")
+    _moving(cell, controller)
+    cell.dashboard("emulator emergency stop")
+    controller.wait_for("waiting for the robot to be ready again")
+    assert cell.dashboard("power on") == ["Powering on"]  # refused while pressed
+    cell.dashboard("emulator emergency release", "power on", "brake release")
+    controller.wait_for("program swerve_control running again")
+    controller.wait_for(r"resuming the task at t = [\d.]+ s, from rest")
+    assert controller.wait(30.0) == 0, controller.text()
+    s = cell.summary()
+    assert s["goal_reached"], s["final_position_error_m"]
+    [record] = s["robot_halts"]
+    assert record["halt"] == "emergency stop"
+    assert record["robot_mode"] == "POWER_OFF"
+    assert controller.text().count("sent program swerve_control") == 2
