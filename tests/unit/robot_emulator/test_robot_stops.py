@@ -107,7 +107,8 @@ def test_an_emergency_stop_stops_the_program_and_powers_off(
     assert robot.values["safety_mode"] == SafetyMode.ROBOT_EMERGENCY_STOP
     assert robot.values["robot_mode"] == RobotMode.POWER_OFF
     assert robot.values["runtime_state"] == RuntimeState.STOPPED
-    assert robot.values["safety_status_bits"] & (1 << 7)
+    bits = robot.values["safety_status_bits"]
+    assert isinstance(bits, int) and bits & (1 << 7)
     _run(robot, 10)  # braked at the acceleration limit
     assert _speed(robot) == 0.0
     # Pressed: the arm stays off.
