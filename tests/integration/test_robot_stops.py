@@ -239,7 +239,10 @@ def test_with_wait_it_resumes_from_rest_after_the_stop_is_cleared(
         t, qd_cmd, qd = c["t"], c["qd_cmd"], c["qd"]
     # The task clock was held: no cycle jumps past the halt's instant.
     assert np.all(np.diff(t) < 0.05)
-    resume = int(np.flatnonzero(t > record["t_s"])[0])
+    # The first cycle after the wait is at the halt's instant itself (the
+    # halted state is not a cycle: nothing was computed from it).
+    resume = int(np.flatnonzero(t >= record["t_s"] - 1e-3)[0])
+    assert abs(t[resume] - record["t_s"]) < 1e-3
     assert np.abs(qd[resume]).max() < 0.01, "resumed from rest"
     assert np.abs(qd_cmd[resume]).max() < 0.1, "no jump on resuming"
 
