@@ -41,6 +41,7 @@ import json
 import logging
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
@@ -49,13 +50,23 @@ import zenoh
 
 from controller import native
 from controller.arm_link import ArmLink
+from controller.bringup import (
+    BringupError,
+    RobotIdentity,
+    check_remote_control,
+    ensure_running,
+    identify,
+    start_pose_error,
+)
 from controller.command_guard import CommandGuard
 from controller.config import (
     DEFAULT_FEED_CONNECT,
     TABLE,
     ControllerConfig,
     effective_config,
+    speed_caps,
 )
+from controller.dashboard_client import DashboardClient
 from controller.errors import ControllerError, RobotLinkError
 from controller.loop import ControlStep
 from controller.model import RobotModel
@@ -103,12 +114,19 @@ _WAIT_NOTE_S: Final = 5.0
 """While waiting for the robot, say so this often [s]."""
 PROGRAM_START_TIMEOUT_S: Final = 5.0
 """How long an uploaded program may take to run [s]."""
+MOVE_ACCELERATION: Final = 0.5
+"""Acceleration of the move to the start pose, fastest joint [rad/s^2]."""
 _ENDS_A_WAIT: Final = frozenset({Halt.PROGRAM_STOPPED, Halt.PROGRAM_REPLACED})
 """Halts that end the run even with ``on_robot_stop = wait``: a person stopped
 the program, or another program took the robot; neither is undone by uploading
 ours again."""
 NO_OBSTACLE_CLEARANCE: Final = 1e8
 """Clearance register values above this mean "no obstacle" (the emulator writes 1e9)."""
+
+
+def _capped(limits: Sequence[float], cap: float | None) -> tuple[float, ...]:
+    """Each limit, or ``cap`` where that is lower (None: the limits)."""
+    return tuple(limits if cap is None else (min(x, cap) for x in limits))
 
 
 def _orientation_error(r: np.ndarray[Any, Any], r_d: np.ndarray[Any, Any]) -> float:
@@ -148,11 +166,17 @@ class _Run:
         self.link = self._new_link()
         # In a cell of several arms: the others' capsules (None: a single arm).
         self.arm_link = ArmLink.from_config(config, self.description)
+        self.caps = speed_caps(config)
+        """The speed caps in force (:func:`controller.config.speed_caps`)."""
+        self.qd_max = _capped(self.description.qd_max, self.caps["joint_speed_cap"])
+        """Joint speed limits the layer and the guard hold [rad/s]."""
+        self.qdd_max = _capped(self.description.qdd_max, self.caps["joint_accel_cap"])
+        """Joint acceleration limits the layer and the guard hold [rad/s^2]."""
         self.policy = self._new_policy(self.model)
         self.step = self.policy.step
         self.guard = self.policy.guard
         self.safety = self.policy.safety
-        self._accel_max = max(self.description.qdd_max)
+        self._accel_max = max(self.qdd_max)
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
         self.deadline_misses = 0
@@ -161,6 +185,8 @@ class _Run:
         self.reconnect_ms: list[float] = []
         self.stopped_by: str = "end of scenario"
         self.supervisor = Supervisor()
+        self.identity: RobotIdentity | None = None
+        """What answered on the dashboard (set by the bring-up)."""
         self.robot_halts: list[dict[str, Any]] = []
         """Every time the robot stopped by itself: when, why, the remedy."""
         self._t0 = 0.0
@@ -197,9 +223,11 @@ class _Run:
         )
         if self.arm_link is not None:
             self.arm_link.open()
+        self.identity = self._bring_up()
         self.link.connect()
         try:
             state = self.link.start(replace_program=config.replace_program)
+            state = self._at_start_pose(state)
             self._prepare(state)
             # The set-up took ~0.2 s: hold still from the newest state on.
             state = self.link.receive_state()
@@ -225,6 +253,118 @@ class _Run:
                 self.arm_link.close(stopped=self.stopped_by == "end of scenario")
         return self._summary(subscriber)
 
+    # ------------------------------------------------------------ bring-up
+    def _bring_up(self) -> RobotIdentity:
+        """The dashboard checks before the RTDE link (:mod:`controller.bringup`).
+
+        Raises:
+            ControllerError: A check refused the start (the words say the fix).
+        """
+        config = self.config
+        with DashboardClient(config.robot_host, config.dashboard_port) as dashboard:
+            identity = identify(dashboard, config.robot_kind)
+            check_remote_control(dashboard)
+            sent = ensure_running(dashboard, power_on=config.power_on)
+        log.info(
+            "robot: %s, %s%s",
+            identity.describe(),
+            "remote control",
+            f"; sent {' and '.join(sent)}" if sent else "; running",
+        )
+        units = {"joint_speed_cap": "rad/s", "joint_accel_cap": "rad/s^2"}
+        caps = [
+            f"{key.removesuffix('_cap').replace('_', ' ')} {value:g} "
+            f"{units.get(key, 'm/s')}"
+            for key, value in self.caps.items()
+            if value is not None
+        ]
+        log.info(
+            "speed caps (robot_kind %s): %s",
+            config.robot_kind,
+            ", ".join(caps) if caps else "none below the arm's own limits",
+        )
+        return identity
+
+    @property
+    def ground_truth(self) -> bool:
+        """Whether the clearance register is the emulator's truth (else ignored)."""
+        return (
+            self.identity is not None
+            and self.identity.emulator
+            and self.config.robot_kind == "emulator"
+        )
+
+    def _at_start_pose(self, state: RobotState) -> RobotState:
+        """The arm at the scenario's ``q0``: checked, or moved there if asked.
+
+        Raises:
+            BringupError: Farther than ``start_tolerance_rad`` without
+                ``move_to_start``, or the move did not get there.
+        """
+        config = self.config
+        q0 = self.scenario.q0
+        error, joint = start_pose_error(state.q, q0)
+        if error <= config.start_tolerance_rad:
+            return state
+        where = f"joint {joint} ({self.description.joint_names[joint]})"
+        if not config.move_to_start:
+            raise BringupError(
+                f"the arm is {error:.3f} rad from scenario {self.scenario.name}'s "
+                f"start pose at {where} (tolerance {config.start_tolerance_rad:g} "
+                "rad): move it there on the pendant, or start with --move-to-start "
+                f"(a slow joint move at up to {config.move_speed:g} rad/s that does "
+                "not avoid obstacles)"
+            )
+        log.warning(
+            "moving to scenario %s's start pose: %.3f rad at %s, at up to %g rad/s; "
+            "this move does not avoid obstacles",
+            self.scenario.name,
+            error,
+            where,
+            config.move_speed,
+        )
+        return self._move_to(q0, state)
+
+    def _move_to(self, target: Sequence[float], state: RobotState) -> RobotState:
+        """A straight joint-space move to ``target`` over the command channel.
+
+        The fastest joint runs at ``move_speed`` and brakes at
+        :data:`MOVE_ACCELERATION` to arrive at rest (speedj, one command per
+        state), every state supervised. Bounded in time.
+
+        Raises:
+            BringupError: The robot stopped on the way, or the move took too long.
+        """
+        config = self.config
+        goal = np.asarray(target, dtype=np.float64)
+        start_error, _ = start_pose_error(state.q, target)
+        v_max, a = config.move_speed, MOVE_ACCELERATION
+        deadline = time.monotonic() + 2.0 + 3.0 * (start_error / v_max + v_max / a)
+        tolerance = config.start_tolerance_rad / 2
+        while True:
+            condition = self.supervisor.check(state.values)
+            if condition is not None:
+                raise BringupError(
+                    f"the robot stopped while moving to the start pose: "
+                    f"{condition.describe()}"
+                )
+            e = goal - np.asarray(state.q, dtype=np.float64)
+            worst = float(np.max(np.abs(e)))
+            at_rest = max(abs(x) for x in state.qd) < RESUME_SPEED
+            if worst <= tolerance and at_rest:
+                log.info("at the start pose (%.4f rad)", worst)
+                return state
+            if time.monotonic() > deadline:
+                raise BringupError(
+                    f"the move to the start pose did not arrive in time "
+                    f"({worst:.3f} rad left)"
+                )
+            # The speed that still stops at the target, capped.
+            speed = min(v_max, math.sqrt(2.0 * a * max(worst - tolerance / 2, 0.0)))
+            qd = e / worst * speed if worst > 0 else np.zeros_like(e)
+            self.link.send_command(state.state_seq, tuple(qd.tolist()), a)
+            state = self.link.receive_state()
+
     def _new_policy(self, model: RobotModel) -> CyclePolicy:
         """The cycle policy the configuration asks for, on ``model``."""
         config = self.config
@@ -232,18 +372,19 @@ class _Run:
         dt = 1.0 / config.frequency_hz
         strategy = strategy_class(config.strategy)(config.strategy_params)
         safety = (
-            SafetyLayer(desc.qd_max, desc.qdd_max, desc.q_min, desc.q_max, dt)
+            SafetyLayer(self.qd_max, self.qdd_max, desc.q_min, desc.q_max, dt)
             if config.safety
             else None
         )
         return CyclePolicy(
             ControlStep(model, strategy),
-            CommandGuard(desc.qd_max, desc.qdd_max, dt),
+            CommandGuard(self.qd_max, self.qdd_max, dt),
             safety,
             PolicyParams(
                 stale_after_s=config.stale_after_s,
                 stale_speed_bound=config.stale_speed_bound,
                 blocked_after_s=config.blocked_after_s,
+                tcp_speed_cap=self.caps["tcp_speed_cap"],
             ),
         )
 
@@ -348,6 +489,7 @@ class _Run:
         previous_ns = state.received_ns
         policy = self.policy
         policy.reset(state.qd)
+        ground_truth = self.ground_truth
         next_status = time.monotonic() + config.status_interval_s
         next_resubscribe_ns = time.monotonic_ns() + resubscribe_ns
         t = 0.0
@@ -414,7 +556,13 @@ class _Run:
             compute_ns = sent_ns - state.received_ns
             if state.skipped or compute_ns > PERIOD_NS:
                 self.deadline_misses += 1
-            clearance = float(state.values[cc.CLEARANCE_REGISTER])
+            clearance = (
+                float(state.values[cc.CLEARANCE_REGISTER])
+                if ground_truth
+                else math.nan  # a real arm's register 25 means nothing
+            )
+            if clearance >= NO_OBSTACLE_CLEARANCE:
+                clearance = math.inf
             self.log.append(
                 t=t,
                 state_seq=seq,
@@ -425,7 +573,7 @@ class _Run:
                 tcp=model.tcp_position(),
                 tcp_ref=p_d,
                 d_min=d_min,
-                clearance=clearance if clearance < NO_OBSTACLE_CLEARANCE else math.inf,
+                clearance=clearance,
                 period_us=(state.received_ns - previous_ns) / 1e3,
                 compute_us=compute_ns / 1e3,
                 obstacle_age_us=math.nan if age is None else age / 1e3,
@@ -789,6 +937,15 @@ class _Run:
             "reconnect_ms": self.reconnect_ms,
             "stopped_by": self.stopped_by,
             "robot_halts": self.robot_halts,
+            "speed_caps": self.caps,
+            "robot": None
+            if self.identity is None
+            else {
+                "model": self.identity.model,
+                "serial": self.identity.serial,
+                "emulator": self.identity.emulator,
+                "kind": self.config.robot_kind,
+            },
             "arm_link": None if self.arm_link is None else self.arm_link.summary(),
             "version": project_version(),
             "config": {TABLE: effective_config(self.config)},

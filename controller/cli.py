@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from typing import Final
 
 from controller import app, ideal
+from controller.bringup import ROBOT_KINDS
 from controller.config import MODES, ON_ROBOT_STOP, ControllerConfig, load_config
 from controller.errors import ControllerError
 from controller.strategies import REGISTRY
@@ -56,6 +57,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--rtde-port", type=int, help="RTDE TCP port (30004)")
     p.add_argument("--udp-port", type=int, help="emulator RTDE UDP port")
     p.add_argument("--script-port", type=int, help="URScript port (30003)")
+    p.add_argument("--dashboard-port", type=int, help="Dashboard Server port (29999)")
+    p.add_argument(
+        "--robot-kind",
+        choices=ROBOT_KINDS,
+        help="emulator (default: swerve's, checked on its dashboard) or real "
+        "(a UR arm or URSim: no ground truth read)",
+    )
     p.add_argument("--transport", choices=["tcp", "udp"])
     p.add_argument("--scenario", metavar="NAME|FILE", help="case1, case2, case3, …")
     p.add_argument("--mode", choices=MODES, help="avoidance mode of the paper (I)")
@@ -122,6 +130,20 @@ def _parser() -> argparse.ArgumentParser:
         "or wait until it is ready and resume from rest",
     )
     p.add_argument(
+        "--power-on",
+        action="store_true",
+        default=None,
+        help="power the arm on and release its brakes (dashboard) if needed "
+        "(default: refuse an arm that is not running)",
+    )
+    p.add_argument(
+        "--move-to-start",
+        action="store_true",
+        default=None,
+        help="move the arm to the scenario's start pose first, slowly and without "
+        "avoiding obstacles (default: refuse an arm elsewhere)",
+    )
+    p.add_argument(
         "--replace-program",
         action="store_true",
         default=None,
@@ -170,6 +192,10 @@ def config_from_args(args: argparse.Namespace) -> ControllerConfig:
         "safety": None if args.safety is None else args.safety == "on",
         "on_robot_stop": args.on_robot_stop,
         "replace_program": args.replace_program,
+        "dashboard_port": args.dashboard_port,
+        "robot_kind": args.robot_kind,
+        "power_on": args.power_on,
+        "move_to_start": args.move_to_start,
     }
     overrides = {k: v for k, v in flags.items() if v is not None}
     return load_config(

@@ -25,6 +25,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Final
 
+from controller.bringup import ROBOT_KINDS
 from controller.strategies import (
     STRATEGY_KEY,
     StrategyParams,
@@ -47,16 +48,29 @@ from protocol.process.realtime import MAX_PRIORITY
 
 __all__ = [
     "MODES",
+    "REAL_ARM_CAPS",
     "TABLE",
     "ControllerConfig",
     "effective_config",
     "load_config",
+    "speed_caps",
 ]
 
 TABLE: Final = "controller"
 MODES: Final = tuple(m.value for m in Mode)
 TRANSPORTS: Final = ("tcp", "udp")
 ON_ROBOT_STOP: Final = ("exit", "wait")
+REAL_ARM_CAPS: Final = {
+    "joint_speed_cap": 1.0,
+    "joint_accel_cap": 4.0,
+    "tcp_speed_cap": 0.25,
+}
+"""Bring-up caps for ``robot_kind = real`` unless set [rad/s, rad/s^2, m/s]: a
+third of a UR5e's joint speed, a tenth of its acceleration, and 250 mm/s at
+the TCP, the speed often used for collaborative operation; raise them
+deliberately once the cell is proven."""
+MAX_MOVE_SPEED: Final = 1.0
+"""The move to the start pose is a bring-up motion: never faster than this [rad/s]."""
 DEFAULT_FEED_CONNECT: Final = ("tcp/127.0.0.1:7447",)
 
 
@@ -134,6 +148,25 @@ class ControllerConfig:
             code 3) after waiting this long [s]; 0 = wait for ever.
         replace_program: At start, stop another program that is playing and
             upload ``swerve_control`` in its place; false refuses.
+        robot_kind: ``emulator`` (swerve's, checked on its dashboard; its
+            ground-truth clearance is read) or ``real`` (a UR arm, or URSim).
+        dashboard_port: The robot's Dashboard Server port (29999).
+        power_on: At start, power the arm on and release its brakes through
+            the dashboard when needed; false refuses an arm that is not
+            running.
+        start_tolerance_rad: The arm must start within this of the scenario's
+            ``q0`` on every joint [rad].
+        move_to_start: Farther than that: move the arm to ``q0`` first, in a
+            slow joint move (``move_speed``) that does not avoid obstacles;
+            false refuses.
+        move_speed: Speed of the move to the start pose, fastest joint [rad/s].
+        joint_speed_cap: Every joint's speed below this as well as below the
+            robot's own limit [rad/s]; None = the robot kind's default
+            (:data:`REAL_ARM_CAPS` for ``real``, none for ``emulator``);
+            0 = no cap.
+        joint_accel_cap: The same for joint accelerations [rad/s^2].
+        tcp_speed_cap: The TCP's linear speed under the task command [m/s]
+            (the safety layer's escapes may exceed it); same defaults.
     """
 
     robot_host: str = "127.0.0.1"
@@ -176,6 +209,15 @@ class ControllerConfig:
     on_robot_stop: str = "exit"
     robot_wait_timeout_s: float = 600.0
     replace_program: bool = False
+    robot_kind: str = "emulator"
+    dashboard_port: int = 29999
+    power_on: bool = False
+    start_tolerance_rad: float = 0.01
+    move_to_start: bool = False
+    move_speed: float = 0.25
+    joint_speed_cap: float | None = None
+    joint_accel_cap: float | None = None
+    tcp_speed_cap: float | None = None
 
     def __post_init__(self) -> None:
         try:
@@ -199,6 +241,21 @@ class ControllerConfig:
             )
         if self.transport not in TRANSPORTS:
             raise ConfigError(f"{TABLE}.transport", f"one of {', '.join(TRANSPORTS)}")
+        if self.robot_kind not in ROBOT_KINDS:
+            raise ConfigError(
+                f"{TABLE}.robot_kind",
+                f"one of {', '.join(ROBOT_KINDS)}, got {self.robot_kind!r}",
+            )
+        if not 0 < self.move_speed <= MAX_MOVE_SPEED:
+            raise ConfigError(
+                f"{TABLE}.move_speed", f"must be in (0, {MAX_MOVE_SPEED}] rad/s"
+            )
+        for key in ("joint_speed_cap", "joint_accel_cap", "tcp_speed_cap"):
+            value = getattr(self, key)
+            if value is not None and not value >= 0:
+                raise ConfigError(f"{TABLE}.{key}", "must be >= 0 (0 = no cap)")
+        if not self.start_tolerance_rad > 0:
+            raise ConfigError(f"{TABLE}.start_tolerance_rad", "must be > 0")
         if self.on_robot_stop not in ON_ROBOT_STOP:
             raise ConfigError(
                 f"{TABLE}.on_robot_stop",
@@ -347,6 +404,22 @@ def load_config(
     for each in sorted(mentioned - {name}):
         params_of(each)
     return replace(plain, strategy=name, strategy_params=params_of(name))
+
+
+def speed_caps(config: ControllerConfig) -> dict[str, float | None]:
+    """The caps in force: the configured ones, else the robot kind's defaults.
+
+    Returns:
+        ``joint_speed_cap`` [rad/s], ``joint_accel_cap`` [rad/s^2] and
+        ``tcp_speed_cap`` [m/s]; None where there is no cap.
+    """
+    caps: dict[str, float | None] = {}
+    for key, real in REAL_ARM_CAPS.items():
+        value = getattr(config, key)
+        if value is None:
+            value = real if config.robot_kind == "real" else None
+        caps[key] = value if value else None  # 0: no cap
+    return caps
 
 
 def effective_config(config: ControllerConfig) -> dict[str, Any]:

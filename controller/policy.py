@@ -56,7 +56,7 @@ from typing import Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from controller.arrays import Vector
+from controller.arrays import Matrix, Vector
 from controller.command_guard import CommandGuard, GuardVerdict
 from controller.loop import ControlStep
 from controller.safety import (
@@ -76,6 +76,7 @@ __all__ = [
     "CyclePolicy",
     "PolicyParams",
     "extrapolate",
+    "tcp_capped",
 ]
 
 
@@ -136,6 +137,10 @@ class PolicyParams:
             strategies' task gains close 2-10x per second.
         arrival_window_s: That window [s]: short enough to be judged within
             the second of settling the scenarios give after the task.
+        tcp_speed_cap: The strategy's command is scaled down whole so that
+            the TCP moves no faster than this [m/s], before the safety layer
+            (which may add an escape on top; it never slows one); None = no
+            cap.
     """
 
     stale_after_s: float = 0.1
@@ -151,8 +156,14 @@ class PolicyParams:
     arm_reach_m: float = 1.5
     arrival_progress: float = 0.2
     arrival_window_s: float = 0.5
+    tcp_speed_cap: float | None = None
 
     def __post_init__(self) -> None:
+        if self.tcp_speed_cap is not None and not (
+            math.isfinite(self.tcp_speed_cap) and self.tcp_speed_cap > 0.0
+        ):
+            msg = f"tcp_speed_cap must be finite and > 0, got {self.tcp_speed_cap}"
+            raise ValueError(msg)
         for name in (
             "stale_after_s",
             "stale_speed_bound",
@@ -494,6 +505,26 @@ class CycleDecision(NamedTuple):
     events: tuple[str, ...]
 
 
+def tcp_capped(qd: Vector, jacobian: Matrix, cap: float) -> Vector:
+    """``qd`` scaled down whole so the TCP's linear speed is at most ``cap``.
+
+    Args:
+        qd: A joint velocity [rad/s], shape (n,).
+        jacobian: The TCP Jacobian in the base frame, linear rows first,
+            shape (6, n).
+        cap: Largest TCP speed [m/s], > 0.
+
+    Returns:
+        ``qd`` itself when within the cap (or not finite: the guard refuses
+        it), else ``qd * cap / |J_v qd|``: the same direction, slower.
+    """
+    speed = float(np.linalg.norm(jacobian[:3] @ qd))
+    if not speed > cap:
+        return qd
+    scaled: Vector = qd * (cap / speed)
+    return scaled
+
+
 def _critical(result: StepResult) -> str:
     """The obstacle the strategy judged critical, in words (for an event)."""
     nearest = result.critical_obstacle
@@ -664,6 +695,10 @@ class CyclePolicy:
             seen = extrapolate(obstacles, age_s, p.stale_speed_bound, p.stale_horizon_s)
         result = self.step.compute(q, seen, reference, dt)
         desired: Vector = result.qd
+        if p.tcp_speed_cap is not None:
+            kin = self.step.last_kinematics
+            assert kin is not None  # compute() just set it
+            desired = tcp_capped(desired, kin.J, p.tcp_speed_cap)
         safe: SafetyResult | None = None
         # A non-finite command goes straight to the guard, which refuses it
         # (STOP): the layer has nothing to filter.

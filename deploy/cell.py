@@ -219,6 +219,8 @@ def run_cell(
                 str(ports["rtde"]),
                 "--script-port",
                 str(ports["script"]),
+                "--dashboard-port",
+                str(ports["dashboard"]),
                 "--scenario",
                 arm.scenario_arg,
                 "--mode",

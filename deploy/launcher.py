@@ -499,6 +499,8 @@ def launch(
             str(robot_port),
             "--script-port",
             str(ports["script"]),
+            "--dashboard-port",
+            str(ports["dashboard"]),
             "--scenario",
             scenario_arg,
             "--mode",

@@ -53,10 +53,14 @@ from collections.abc import Callable
 from functools import partial
 from typing import Final, Protocol
 
+from protocol.rtde.emulator_dashboard import (
+    EMULATOR_PREFIX,
+    IDENTIFY_COMMAND,
+    IDENTITY_REPLY,
+)
 from protocol.rtde.robot_status import SAFETY_STATUS_LAST, RobotMode, SafetyMode
 
 __all__ = [
-    "EMULATOR_PREFIX",
     "NO_PROGRAM_NAME",
     "ROBOT_MODE_NAMES",
     "SAFETY_MODE_NAMES",
@@ -84,10 +88,10 @@ SAFETY_STATUS_NAMES: Final[dict[int, str]] = {
 SAFETY_MODE_NAMES: Final[dict[int, str]] = {m.value: m.name for m in SafetyMode}
 """UR's ``safety_mode`` enum (URCL ``datatypes.h SafetyMode``; 21 is unused)."""
 
-EMULATOR_PREFIX: Final = "emulator"
-"""Commands ``emulator <event>`` exist on the emulator only (a real Dashboard
-Server answers ``could not understand``): they raise what a real cell raises
-and the emulator cannot see, so that each robot stop has a test."""
+# Commands ``emulator <event>`` (protocol.rtde.emulator_dashboard) exist on the
+# emulator only (a real Dashboard Server answers ``could not understand``): they
+# raise what a real cell raises and the emulator cannot see, so that each robot
+# stop has a test; ``emulator identify`` tells the emulator from a real arm.
 
 
 class EmulatorEvent(enum.StrEnum):
@@ -314,6 +318,7 @@ class DashboardSession:
             "shutdown": partial(_do, b.shutdown, "Shutting down"),
             "restart safety": partial(_do, b.restart_safety, "Restarting safety"),
         }
+        self._simple[IDENTIFY_COMMAND] = lambda: IDENTITY_REPLY
         for event in EmulatorEvent:
             self._simple[f"{EMULATOR_PREFIX} {event}"] = partial(
                 _do, partial(b.emulator_trigger, event), f"Emulator: {event}"

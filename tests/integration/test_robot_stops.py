@@ -121,6 +121,7 @@ class Cell:
                 *("-m", "controller", "--scenario", "case2", "--out", str(self.tmp)),
                 *("--robot-host", emu.host, "--rtde-port", str(emu.port())),
                 *("--script-port", str(emu.port("script"))),
+                *("--dashboard-port", str(emu.port("dashboard"))),
                 *("--feed-connect", f"tcp/127.0.0.1:{self.feed_port}"),
                 *extra,
             ],
@@ -262,10 +263,125 @@ def test_a_powered_off_robot_is_refused_at_start_with_the_remedy(cell: Cell) -> 
     assert cell.dashboard("power off") == ["Powering off"]
     controller = cell.start_controller()
     assert controller.wait(20.0) == 1, controller.text()
-    line = controller.wait_for("the robot cannot run swerve_control")
-    assert "arm not running (safety mode NORMAL, robot mode POWER_OFF" in line
-    assert "`power on` then `brake release`" in line
+    line = controller.wait_for("the arm is powered off")
+    assert "(robot mode POWER_OFF): power it on and release the brakes" in line
+    assert "--power-on" in line
     assert "sent program" not in controller.text()
+
+
+def test_with_power_on_the_controller_powers_the_arm_up_first(cell: Cell) -> None:
+    cell.dashboard("power off")
+    controller = cell.start_controller("--power-on", "--duration", "1")
+    assert controller.wait(30.0) == 0, controller.text()
+    controller.wait_for("sent power on and brake release")
+
+
+def test_a_protective_stop_at_start_is_refused_in_words(cell: Cell) -> None:
+    cell.dashboard("emulator protective stop")
+    controller = cell.start_controller()
+    assert controller.wait(20.0) == 1, controller.text()
+    line = controller.wait_for("the robot cannot run swerve_control: protective stop")
+    assert "`unlock protective stop`" in line
+    assert "sent program" not in controller.text()
+
+
+def test_local_control_is_refused_before_anything_is_sent(cell: Cell) -> None:
+    cell.dashboard("emulator local control")
+    controller = cell.start_controller()
+    assert controller.wait(20.0) == 1, controller.text()
+    controller.wait_for("the robot is in Local control")
+    assert "connected to" not in controller.text()  # not even the RTDE link
+
+
+def test_real_settings_against_the_emulator_read_no_ground_truth(cell: Cell) -> None:
+    controller = cell.start_controller("--robot-kind", "real", "--duration", "2")
+    assert controller.wait(30.0) == 0, controller.text()
+    controller.wait_for("robot_kind is real, but UR5e serial")
+    s = cell.summary()
+    assert s["robot"]["emulator"] and s["robot"]["kind"] == "real"
+    assert s["min_clearance_reported_m"] is None
+    assert s["speed_caps"] == {
+        "joint_speed_cap": 1.0,
+        "joint_accel_cap": 4.0,
+        "tcp_speed_cap": 0.25,
+    }
+    controller.wait_for(
+        r"speed caps \(robot_kind real\): joint speed 1 rad/s, joint accel 4 "
+        r"rad/s\^2, tcp speed 0.25 m/s"
+    )
+    with np.load(cell.tmp / "cycles.npz") as c:
+        assert np.isnan(c["clearance"]).all()
+        qd_cmd, t = c["qd_cmd"], c["t"]
+    assert np.abs(qd_cmd).max() <= 1.0 + 1e-9
+    dqd = np.abs(np.diff(qd_cmd, axis=0)).max(axis=1) / np.diff(t).clip(min=2e-3)
+    assert dqd.max() <= 4.0 * 1.01
+
+
+def test_emulator_settings_are_refused_by_an_arm_that_is_not_the_emulator(
+    tmp_path: Path,
+) -> None:
+    with _NotTheEmulator() as dashboard:
+        controller = _Process(
+            [
+                *("-m", "controller", "--robot-host", "127.0.0.1"),
+                *("--dashboard-port", str(dashboard.port), "--rtde-port", "1"),
+            ],
+            tmp_path / "controller.log",
+        )
+        assert controller.wait(20.0) == 1, controller.text()
+    line = controller.wait_for("robot_kind is emulator, but UR5e serial")
+    assert "(not swerve's emulator) answers" in line
+    assert "--robot-kind real" in line
+
+
+def test_an_arm_away_from_the_start_pose_is_refused_or_moved_there(
+    tmp_path: Path,
+) -> None:
+    with EmulatorProcess(["--scenario", "case2"]) as emu:  # at its home pose
+        cell = Cell(tmp_path, emu)
+        try:
+            refused = cell.start_controller()
+            assert refused.wait(20.0) == 1, refused.text()
+            line = refused.wait_for(r"rad from scenario case2's start pose at joint")
+            assert "--move-to-start" in line
+            moved = cell.start_controller("--move-to-start", "--duration", "1")
+            assert moved.wait(60.0) == 0, moved.text()
+            moved.wait_for("moving to scenario case2's start pose")
+            moved.wait_for("at the start pose")
+        finally:
+            cell.close()
+
+
+class _NotTheEmulator:
+    """A dashboard that answers as a real UR5e would (no emulator commands)."""
+
+    def __init__(self) -> None:
+        self._server = socket.create_server(("127.0.0.1", 0))
+        self.port: int = self._server.getsockname()[1]
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self) -> None:
+        replies = {"get robot model": "UR5e", "get serial number": "20235500123"}
+        while True:
+            try:
+                conn, _ = self._server.accept()
+            except OSError:
+                return
+            with conn, conn.makefile("rw", newline="\n") as f:
+                f.write("Connected: Universal Robots Dashboard Server\n")
+                f.flush()
+                for line in f:
+                    command = line.strip()
+                    f.write(replies.get(command, f"could not understand: '{command}'"))
+                    f.write("\n")
+                    f.flush()
+
+    def __enter__(self) -> _NotTheEmulator:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._server.close()
 
 
 def test_another_program_is_replaced_only_when_asked(tmp_path: Path) -> None:

@@ -475,3 +475,12 @@ def test_an_unknown_emulator_event_is_not_understood(
         "could not understand: 'emulator fire alarm'\n"
     )
     assert backend.calls == []
+
+
+def test_the_emulator_says_what_it_is(
+    session: DashboardSession, backend: FakeBackend
+) -> None:
+    assert session.handle_line("emulator identify") == (
+        "Emulator: swerve robot_emulator\n"
+    )
+    assert backend.calls == []
