@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 
 from controller.errors import RobotLinkError
-from controller.supervision import Halt, condition_of
+from controller.supervision import Halt, RobotCondition, Supervisor, condition_of
 from protocol.rtde import (
     ConnectionClosed,
     ControlPackagePause,
@@ -296,6 +296,10 @@ class RtdeLink:
         state = self.receive_state()
         condition = condition_of(state.values)
         if condition is None:
+            # Registers keep a stopped program's last values: a program plays
+            # and the status looks like ours; is ours still beating?
+            state, condition = self._heartbeat(state)
+        if condition is None:
             log.info("program %s already running", cc.PROGRAM_NAME)
             return state
         if condition.halt is Halt.PROGRAM_REPLACED and not replace_program:
@@ -319,6 +323,16 @@ class RtdeLink:
             condition = condition_of(state.values)
         log.info("program %s running", cc.PROGRAM_NAME)
         return state
+
+    def _heartbeat(self, state: RobotState) -> tuple[RobotState, RobotCondition | None]:
+        """Watch ``state_seq`` for a few states: None if the program beats."""
+        supervisor = Supervisor()
+        for _ in range(supervisor.frozen_after + 2):
+            condition = supervisor.check(state.values)
+            if condition is not None:
+                return state, condition
+            state = self.receive_state()
+        return state, None
 
     def upload_program(self) -> None:
         """Send ``swerve_control`` to the script port."""

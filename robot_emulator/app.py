@@ -26,7 +26,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from typing import Any
+from typing import Any, Final
 
 import zenoh
 
@@ -35,6 +35,7 @@ from protocol.process.realtime import Scheduling, current_scheduling
 from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 from protocol.process.start_gate import StartGate
 from protocol.process.stats import summarize
+from protocol.rtde.robot_status import RobotMode
 from protocol.wire.keys import scene_key
 from protocol.world.robots import get_description
 from protocol.world.scenario import Scenario
@@ -62,6 +63,12 @@ from robot_emulator.server import EmulatorServer
 __all__ = ["build_obstacle_source", "build_robot", "robot_name", "run", "summary"]
 
 log = logging.getLogger(__name__)
+
+_BOOT_MODES: Final = {
+    "running": RobotMode.RUNNING,
+    "idle": RobotMode.IDLE,
+    "power_off": RobotMode.POWER_OFF,
+}
 
 
 def robot_name(config: EmulatorConfig) -> str:
@@ -92,6 +99,7 @@ def build_robot(config: EmulatorConfig) -> Robot:
         robot = Robot(description, RobotIdentity(version=config.version), config.q0)
     except ValueError as exc:
         raise EmulatorError(f"robot {name}: {exc}") from None
+    robot.robot_mode = _BOOT_MODES[config.boot_mode]
     if config.program == SwerveProgram.name:
         robot.start_program(
             SwerveProgram(config.watchdog_cycles, config.stop_deceleration)

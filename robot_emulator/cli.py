@@ -17,7 +17,7 @@ from protocol.process.config import (
 from protocol.process.realtime import enter_realtime
 from protocol.process.start_gate import StartGate, start_instant
 from robot_emulator import app
-from robot_emulator.config import PROGRAMS, load_config, parse_version
+from robot_emulator.config import BOOT_MODES, PROGRAMS, load_config, parse_version
 from robot_emulator.errors import EmulatorError
 
 __all__ = ["main"]
@@ -65,6 +65,11 @@ def _parser() -> argparse.ArgumentParser:
         "else ur5e)",
     )
     p.add_argument("--program", choices=PROGRAMS, help="program running at boot")
+    p.add_argument(
+        "--boot-mode",
+        choices=BOOT_MODES,
+        help="the arm after boot: running (default), idle (brakes on) or power_off",
+    )
     p.add_argument(
         "--allow-remote",
         action="store_true",
@@ -144,6 +149,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(str(exc))
     if args.program:
         overrides["program"] = args.program
+    if args.boot_mode:
+        overrides["boot_mode"] = args.boot_mode
     if args.allow_remote:
         overrides["allow_remote"] = True
     if args.summary:

@@ -33,6 +33,7 @@ DEFAULT_VERSION: Final = (5, 11, 1, 108318)
 CB3_VERSION: Final = (3, 15, 7, 106331)
 """A CB3 version for the 125 Hz mode."""
 PROGRAMS: Final = ("swerve_control", "rtde_control")
+BOOT_MODES: Final = ("running", "idle", "power_off")
 DEFAULT_ROBOT: Final = "ur5e"
 """The robot emulated when neither ``robot`` nor a scenario names one."""
 TABLE: Final = "robot_emulator"
@@ -67,6 +68,10 @@ class EmulatorConfig:
             scenario's ``robot``, or ``DEFAULT_ROBOT`` without a scenario.
         q0: Start joint positions [rad]; None uses the description's home.
         program: A program to run at boot, as a robot's default program would.
+        boot_mode: The arm after boot: ``running`` (powered, brakes released:
+            ready, as the emulator has always started), ``idle`` (powered,
+            brakes on) or ``power_off``, as a real arm boots; ``power on`` and
+            ``brake release`` on the dashboard bring it up.
         allow_remote: Permit binding a non-loopback address.
         spin_us: Busy-wait before each tick deadline [µs]; 0 only sleeps.
             None: :data:`ORDINARY_SPIN_US` under the ordinary scheduler, 0
@@ -115,6 +120,7 @@ class EmulatorConfig:
     robot: str | None = None
     q0: tuple[float, ...] | None = None
     program: str | None = None
+    boot_mode: str = "running"
     allow_remote: bool = False
     spin_us: int | None = None
     rt_priority: int = 80
@@ -159,6 +165,13 @@ class EmulatorConfig:
             raise ConfigError(f"{TABLE}.robot", f"unknown robot; known: {known}")
         if self.program is not None and self.program not in PROGRAMS:
             raise ConfigError(f"{TABLE}.program", f"one of {', '.join(PROGRAMS)}")
+        if self.boot_mode not in BOOT_MODES:
+            raise ConfigError(f"{TABLE}.boot_mode", f"one of {', '.join(BOOT_MODES)}")
+        if self.program is not None and self.boot_mode != "running":
+            raise ConfigError(
+                f"{TABLE}.program",
+                f"a program cannot run at boot in boot_mode {self.boot_mode}",
+            )
         positive = {
             "watchdog_cycles": self.watchdog_cycles,
             "stop_deceleration": self.stop_deceleration,

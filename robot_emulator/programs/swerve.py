@@ -186,5 +186,10 @@ class SwerveProgram:
         return value
 
     def on_stop(self, robot: Robot) -> None:
-        """The program ends: report it in the status register."""
-        robot.values[cc.PROGRAM_STATUS_REGISTER] = int(cc.ProgramStatus.NOT_RUNNING)
+        """The program ends; its output registers keep their last values.
+
+        As on a real controller: nothing clears them, so a client sees that
+        ``swerve_control`` no longer runs from ``runtime_state`` and from
+        ``state_seq`` no longer advancing (controller.supervision), not from
+        the status register.
+        """

@@ -276,6 +276,36 @@ def test_with_power_on_the_controller_powers_the_arm_up_first(cell: Cell) -> Non
     controller.wait_for("sent power on and brake release")
 
 
+def test_an_arm_booted_with_its_brakes_on_gets_only_the_brake_release(
+    tmp_path: Path,
+) -> None:
+    with EmulatorProcess([*CASE2, "--boot-mode", "idle"]) as emu:
+        cell = Cell(tmp_path, emu)
+        try:
+            assert cell.dashboard("robotmode") == ["Robotmode: IDLE"]
+            refused = cell.start_controller()
+            assert refused.wait(20.0) == 1, refused.text()
+            refused.wait_for(
+                r"the arm is powered with its brakes on \(robot mode IDLE\)"
+            )
+            started = cell.start_controller("--power-on", "--duration", "1")
+            assert started.wait(30.0) == 0, started.text()
+            started.wait_for("; sent brake release$")
+        finally:
+            cell.close()
+
+
+def test_another_program_uploaded_mid_run_is_a_replaced_program(cell: Cell) -> None:
+    controller = cell.start_controller()
+    _moving(cell, controller)
+    with socket.create_connection((cell.emu.host, cell.emu.port("script")), 5) as s:
+        s.sendall(b"def rtde_control():\n  sync()\nend\n")
+    assert controller.wait(15.0) == EXIT_ROBOT_STOPPED, controller.text()
+    line = controller.wait_for(r"robot stopped at t = [\d.]+ s: program replaced \(")
+    assert "another program replaced swerve_control" in line
+    assert cell.summary()["stopped_by"] == "robot: program replaced"
+
+
 def test_a_protective_stop_at_start_is_refused_in_words(cell: Cell) -> None:
     cell.dashboard("emulator protective stop")
     controller = cell.start_controller()
