@@ -447,3 +447,16 @@ def test_with_wait_an_emergency_stop_resumes_with_the_program_uploaded_again(
     assert record["halt"] == "emergency stop"
     assert record["robot_mode"] == "POWER_OFF"
     assert controller.text().count("sent program swerve_control") == 2
+
+
+def test_command_registers_owned_by_another_client_are_refused_by_name(
+    cell: Cell,
+) -> None:
+    with RtdeTestClient(cell.emu.host, cell.emu.port()) as other:
+        other.handshake()
+        assert other.setup_inputs(cc.COMMAND_INPUTS).accepted
+        controller = cell.start_controller()
+        assert controller.wait(20.0) == 1, controller.text()
+    line = controller.wait_for("the command registers are owned by another RTDE client")
+    assert cc.CMD_SEQ_REGISTER in line
+    assert "sent program" not in controller.text()
