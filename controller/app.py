@@ -84,7 +84,7 @@ from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 from protocol.process.start_gate import StartGate
 from protocol.rtde import command_channel as cc
 from protocol.wire.obstacles import Obstacle, Shape
-from protocol.world.robots import get_description
+from protocol.world.robots import get_description, with_tool
 from protocol.world.scenario import Scenario
 from protocol.world.scenario_file import load_scenario
 
@@ -156,7 +156,9 @@ class _Run:
         self.stop = stop
         self.gate = gate if gate is not None else StartGate(config.start_at_ns)
         self.scenario: Scenario = load_scenario(config.scenario)
-        self.description = get_description(self.scenario.robot)
+        self.description = with_tool(
+            get_description(self.scenario.robot), config.tool_capsules
+        )
         self.model = RobotModel.from_description(self.description)
         self.duration_s = (
             config.duration_s

@@ -45,6 +45,7 @@ from protocol.process.config import (
     to_table,
 )
 from protocol.process.realtime import MAX_PRIORITY
+from protocol.world.robots import UR5E, with_tool
 
 __all__ = [
     "MODES",
@@ -167,6 +168,9 @@ class ControllerConfig:
         joint_accel_cap: The same for joint accelerations [rad/s^2].
         tcp_speed_cap: The TCP's linear speed under the task command [m/s]
             (the safety layer's escapes may exceed it); same defaults.
+        tool_capsules: What the arm carries, avoided like its links: one
+            ``[x0, y0, z0, x1, y1, z1, radius]`` per capsule in the flange
+            frame [m] (:mod:`protocol.world.robots.tool`).
     """
 
     robot_host: str = "127.0.0.1"
@@ -218,6 +222,7 @@ class ControllerConfig:
     joint_speed_cap: float | None = None
     joint_accel_cap: float | None = None
     tcp_speed_cap: float | None = None
+    tool_capsules: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
         try:
@@ -254,6 +259,10 @@ class ControllerConfig:
             value = getattr(self, key)
             if value is not None and not value >= 0:
                 raise ConfigError(f"{TABLE}.{key}", "must be >= 0 (0 = no cap)")
+        try:
+            with_tool(UR5E, self.tool_capsules)
+        except ValueError as exc:
+            raise ConfigError(f"{TABLE}.tool_capsules", str(exc)) from None
         if not self.start_tolerance_rad > 0:
             raise ConfigError(f"{TABLE}.start_tolerance_rad", "must be > 0")
         if self.on_robot_stop not in ON_ROBOT_STOP:

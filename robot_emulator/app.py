@@ -37,7 +37,7 @@ from protocol.process.start_gate import StartGate
 from protocol.process.stats import summarize
 from protocol.rtde.robot_status import RobotMode
 from protocol.wire.keys import scene_key
-from protocol.world.robots import get_description
+from protocol.world.robots import get_description, with_tool
 from protocol.world.scenario import Scenario
 from protocol.world.scenario_file import ScenarioError, load_scenario
 from robot_emulator.config import (
@@ -92,7 +92,7 @@ def build_robot(config: EmulatorConfig) -> Robot:
     """
     name = robot_name(config)
     try:
-        description = get_description(name)
+        description = with_tool(get_description(name), config.tool_capsules)
     except KeyError as exc:
         raise EmulatorError(str(exc.args[0])) from None
     try:

@@ -18,7 +18,7 @@ from protocol.process.config import ConfigError, parse_version
 from protocol.process.config import load_config as load_layered
 from protocol.process.realtime import MAX_PRIORITY
 from protocol.wire.keys import DEFAULT_CELL, scene_key
-from protocol.world.robots import DESCRIPTIONS
+from protocol.world.robots import DESCRIPTIONS, with_tool
 
 __all__ = [
     "DEFAULT_ROBOT",
@@ -68,6 +68,9 @@ class EmulatorConfig:
             scenario's ``robot``, or ``DEFAULT_ROBOT`` without a scenario.
         q0: Start joint positions [rad]; None uses the description's home.
         program: A program to run at boot, as a robot's default program would.
+        tool_capsules: What the arm carries, part of the ground truth: one
+            ``[x0, y0, z0, x1, y1, z1, radius]`` per capsule in the flange
+            frame [m] (:mod:`protocol.world.robots.tool`).
         boot_mode: The arm after boot: ``running`` (powered, brakes released:
             ready, as the emulator has always started), ``idle`` (powered,
             brakes on) or ``power_off``, as a real arm boots; ``power on`` and
@@ -121,6 +124,7 @@ class EmulatorConfig:
     q0: tuple[float, ...] | None = None
     program: str | None = None
     boot_mode: str = "running"
+    tool_capsules: tuple[tuple[float, ...], ...] = ()
     allow_remote: bool = False
     spin_us: int | None = None
     rt_priority: int = 80
@@ -165,6 +169,10 @@ class EmulatorConfig:
             raise ConfigError(f"{TABLE}.robot", f"unknown robot; known: {known}")
         if self.program is not None and self.program not in PROGRAMS:
             raise ConfigError(f"{TABLE}.program", f"one of {', '.join(PROGRAMS)}")
+        try:
+            with_tool(DESCRIPTIONS["ur5e"], self.tool_capsules)
+        except ValueError as exc:
+            raise ConfigError(f"{TABLE}.tool_capsules", str(exc)) from None
         if self.boot_mode not in BOOT_MODES:
             raise ConfigError(f"{TABLE}.boot_mode", f"one of {', '.join(BOOT_MODES)}")
         if self.program is not None and self.boot_mode != "running":

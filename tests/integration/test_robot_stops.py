@@ -11,156 +11,21 @@ the remedy, leave zero velocity in the registers, and exit with 3; or, with
 
 from __future__ import annotations
 
-import json
-import os
-import re
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 
 from protocol.rtde import command_channel as cc
-from tests.support.processes import REPO, EmulatorProcess
+from tests.support.cell import CASE2, Cell, Process
+from tests.support.processes import EmulatorProcess
 from tests.support.rtde_client import RtdeTestClient
 
 EXIT_ROBOT_STOPPED = 3
-CASE2 = ("--scenario", "case2", "--set", "q0=0,-1.9,1.9,-1.57,-1.57,0")
-"""The emulator at case 2's start pose, with its ground truth (a static sphere)."""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
-class _Process:
-    """A project process with its stderr collected line by line."""
-
-    def __init__(self, args: Sequence[str], log: Path) -> None:
-        self.lines: list[str] = []
-        self._log = log
-        self.proc = subprocess.Popen(
-            [sys.executable, *args],
-            cwd=REPO,
-            stderr=subprocess.PIPE,
-            stdout=subprocess.DEVNULL,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stderr is not None
-        with open(self._log, "w", encoding="utf-8") as out:
-            for line in self.proc.stderr:
-                self.lines.append(line.rstrip("\n"))
-                out.write(line)
-
-    def wait_for(self, pattern: str, timeout_s: float = 20.0) -> str:
-        regex = re.compile(pattern)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for line in list(self.lines):
-                if regex.search(line):
-                    return line
-            if self.proc.poll() is not None and not self._reader.is_alive():
-                break
-            time.sleep(0.02)
-        raise AssertionError(f"no line matching {pattern!r}:\n{self.text()}")
-
-    def text(self) -> str:
-        return "\n".join(self.lines)
-
-    def wait(self, timeout_s: float) -> int:
-        code = self.proc.wait(timeout_s)
-        self._reader.join(2.0)
-        return code
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-
-
-class Cell:
-    """An emulator, a feed that never ends, and a controller driving case 2."""
-
-    def __init__(self, tmp: Path, emulator: EmulatorProcess) -> None:
-        self.tmp = tmp
-        self.emu = emulator
-        self.feed_port = _free_port()
-        self.feed = _Process(
-            [
-                *("-m", "obstacle_feed", "--scenario", "case2", "--duration", "0"),
-                *("--listen", f"tcp/127.0.0.1:{self.feed_port}"),
-            ],
-            tmp / "feed.log",
-        )
-        self.feed.wait_for("ready: publishing")
-        self.controller: _Process | None = None
-
-    def start_controller(self, *extra: str) -> _Process:
-        emu = self.emu
-        self.controller = _Process(
-            [
-                *("-m", "controller", "--scenario", "case2", "--out", str(self.tmp)),
-                *("--robot-host", emu.host, "--rtde-port", str(emu.port())),
-                *("--script-port", str(emu.port("script"))),
-                *("--dashboard-port", str(emu.port("dashboard"))),
-                *("--feed-connect", f"tcp/127.0.0.1:{self.feed_port}"),
-                *extra,
-            ],
-            self.tmp / "controller.log",
-        )
-        return self.controller
-
-    def dashboard(self, *commands: str) -> list[str]:
-        emu = self.emu
-        with socket.create_connection((emu.host, emu.port("dashboard")), 5) as s:
-            f = s.makefile("rw", newline="\n")
-            f.readline()
-            replies = []
-            for command in commands:
-                f.write(command + "\n")
-                f.flush()
-                replies.append(f.readline().rstrip("\n"))
-            return replies
-
-    def summary(self) -> dict[str, Any]:
-        result: dict[str, Any] = json.loads(
-            (self.tmp / "controller_summary.json").read_text()
-        )
-        return result
-
-    def command_registers(self) -> tuple[int, list[float]]:
-        """The command registers as the robot holds them: mode and velocities."""
-        names = [cc.CMD_MODE_REGISTER, *cc.QD_REGISTERS]
-        with RtdeTestClient(self.emu.host, self.emu.port()) as client:
-            client.handshake()
-            assert client.setup_outputs(names, 10.0).accepted
-            assert client.start()
-            values = client.receive()
-        return int(values[names[0]]), [float(values[n]) for n in names[1:]]
-
-    def close(self) -> None:
-        if self.controller is not None:
-            self.controller.stop()
-        self.feed.stop()
 
 
 @pytest.fixture
@@ -173,7 +38,7 @@ def cell(tmp_path: Path) -> Iterator[Cell]:
             c.close()
 
 
-def _moving(cell: Cell, controller: _Process) -> None:
+def _moving(cell: Cell, controller: Process) -> None:
     """Wait until the task runs (the first status line comes 1 s in)."""
     controller.wait_for(r"program swerve_control running")
     controller.wait_for(r"status: t [1-9]")
@@ -351,7 +216,7 @@ def test_emulator_settings_are_refused_by_an_arm_that_is_not_the_emulator(
     tmp_path: Path,
 ) -> None:
     with _NotTheEmulator() as dashboard:
-        controller = _Process(
+        controller = Process(
             [
                 *("-m", "controller", "--robot-host", "127.0.0.1"),
                 *("--dashboard-port", str(dashboard.port), "--rtde-port", "1"),
