@@ -221,7 +221,10 @@ class _Run:
     def execute(self, session: zenoh.Session) -> dict[str, Any]:
         config = self.config
         subscriber = ObstacleSubscriber(
-            session, config.cell, reopen=lambda: zenoh.open(self._zenoh_config())
+            session,
+            config.cell,
+            reopen=lambda: zenoh.open(self._zenoh_config()),
+            estimate_offset=config.obstacle_clock == "estimate",
         )
         if self.arm_link is not None:
             self.arm_link.open()
@@ -928,6 +931,9 @@ class _Run:
                 self.policy.arrival.episodes,
             ),
             "scenes_received": subscriber.received,
+            "feed_clock_offset_ms": None
+            if subscriber.clock is None or subscriber.clock.offset_ns is None
+            else round(subscriber.clock.offset_ns / 1e6, 3),
             "scenes_rejected": subscriber.rejected,
             "scenes_out_of_order": subscriber.out_of_order,
             "feed_restarts_seen": subscriber.restarts_seen,

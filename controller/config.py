@@ -61,6 +61,7 @@ TABLE: Final = "controller"
 MODES: Final = tuple(m.value for m in Mode)
 TRANSPORTS: Final = ("tcp", "udp")
 ON_ROBOT_STOP: Final = ("exit", "wait")
+OBSTACLE_CLOCKS: Final = ("estimate", "synchronized")
 REAL_ARM_CAPS: Final = {
     "joint_speed_cap": 1.0,
     "joint_accel_cap": 4.0,
@@ -168,6 +169,10 @@ class ControllerConfig:
         joint_accel_cap: The same for joint accelerations [rad/s^2].
         tcp_speed_cap: The TCP's linear speed under the task command [m/s]
             (the safety layer's escapes may exceed it); same defaults.
+        obstacle_clock: How a scene's age is measured: ``estimate`` (the
+            feed's clock offset from the scenes' arrival, so hosts need no
+            clock sync; :mod:`controller.clock_offset`) or ``synchronized``
+            (``now - stamp``, for clocks kept in sync, e.g. by PTP).
         tool_capsules: What the arm carries, avoided like its links: one
             ``[x0, y0, z0, x1, y1, z1, radius]`` per capsule in the flange
             frame [m] (:mod:`protocol.world.robots.tool`).
@@ -222,6 +227,7 @@ class ControllerConfig:
     joint_speed_cap: float | None = None
     joint_accel_cap: float | None = None
     tcp_speed_cap: float | None = None
+    obstacle_clock: str = "estimate"
     tool_capsules: tuple[tuple[float, ...], ...] = ()
 
     def __post_init__(self) -> None:
@@ -265,6 +271,11 @@ class ControllerConfig:
             raise ConfigError(f"{TABLE}.tool_capsules", str(exc)) from None
         if not self.start_tolerance_rad > 0:
             raise ConfigError(f"{TABLE}.start_tolerance_rad", "must be > 0")
+        if self.obstacle_clock not in OBSTACLE_CLOCKS:
+            raise ConfigError(
+                f"{TABLE}.obstacle_clock",
+                f"one of {', '.join(OBSTACLE_CLOCKS)}, got {self.obstacle_clock!r}",
+            )
         if self.on_robot_stop not in ON_ROBOT_STOP:
             raise ConfigError(
                 f"{TABLE}.on_robot_stop",

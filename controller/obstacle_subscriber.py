@@ -16,6 +16,12 @@ Scenes are ordered by their ``stamp_ns`` (the feed's wall clock), not by
 a newer stamp with a lower ``seq`` is a restarted feed and is taken. When the
 feed stays silent for long, the app calls :meth:`ObstacleSubscriber.recover`
 (a new declaration, then a new session, alternating).
+
+The age of the scene in force (:meth:`ObstacleSubscriber.age_ns`) does not
+trust the feed's clock: the offset between its wall clock and ours is
+estimated from the scenes' arrival (:mod:`controller.clock_offset`), so a feed
+on another, unsynchronised host ages its scenes correctly; ``synchronized``
+clocks (``obstacle_clock``) skip the estimate.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from typing import Final
 
 import zenoh
 
+from controller.clock_offset import ClockOffset
 from controller.errors import ControllerError
 from protocol.process.zenoh_settings import subscriber_settings
 from protocol.wire.keys import scene_key
@@ -76,6 +83,10 @@ class ObstacleSubscriber:
     Args:
         session: An open zenoh session.
         cell: The cell whose scenes to follow.
+        reopen: Opens a fresh session for :meth:`recover` (None: never).
+        estimate_offset: Estimate the feed's clock offset from the arrivals
+            (:mod:`controller.clock_offset`); False trusts synchronised clocks.
+        wall_ns: Our wall clock [ns] (injected by tests).
     """
 
     def __init__(
@@ -84,6 +95,8 @@ class ObstacleSubscriber:
         cell: str = "default",
         *,
         reopen: Callable[[], zenoh.Session] | None = None,
+        estimate_offset: bool = True,
+        wall_ns: Callable[[], int] = time.time_ns,
     ) -> None:
         self.key = scene_key(cell)
         self._reopen = reopen
@@ -98,6 +111,9 @@ class ObstacleSubscriber:
         self.resubscribes = 0
         self._session = session
         self._last_log_ns = 0
+        self._wall_ns = wall_ns
+        self.clock = ClockOffset() if estimate_offset else None
+        """The feed's clock offset estimate (None: clocks trusted)."""
 
     def poll(self) -> Scene | None:
         """Take the newest sample if one arrived; returns the scene in force."""
@@ -129,15 +145,28 @@ class ObstacleSubscriber:
             log.info(
                 "obstacle feed restarted (seq %d after %d)", scene.seq, current.seq
             )
+        if self.clock is not None:
+            restarted = current is not None and (
+                scene.source != current.source or scene.seq < current.seq
+            )
+            if restarted:
+                self.clock.reset()  # perhaps on another host: another clock
+            self.clock.observe(scene.stamp_ns, self._wall_ns())
         self.received += 1
         self.scene = scene
         return scene
 
     def age_ns(self, now_wall_ns: int) -> int | None:
-        """Age of the scene in force against the wall clock [ns]; None if none yet."""
+        """Age of the scene in force at our wall-clock ``now_wall_ns`` [ns].
+
+        ``now - stamp - offset`` with the estimated offset of the feed's clock
+        (:mod:`controller.clock_offset`), else ``now - stamp``; None if no
+        scene arrived yet.
+        """
         if self.scene is None:
             return None
-        return now_wall_ns - self.scene.stamp_ns
+        offset = 0 if self.clock is None else self.clock.offset_ns or 0
+        return now_wall_ns - self.scene.stamp_ns - offset
 
     def resubscribe(self) -> None:
         """Declare the subscriber afresh (after a long silence of the feed).

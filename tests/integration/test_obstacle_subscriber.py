@@ -85,7 +85,32 @@ def test_newest_scene_in_force_and_older_stamps_dropped(
     put(_scene(6, now - 1_000_000))  # a higher seq but an older stamp
     _poll_until(sub, lambda: sub.out_of_order == 1)
     assert sub.scene is not None and sub.scene.seq == 5
-    assert sub.age_ns(now + 10) == 10
+    # Age against our clock, less the feed's estimated offset: the fastest
+    # delivery seen (arrival - stamp), never more than this one took.
+    assert sub.clock is not None and sub.clock.offset_ns is not None
+    assert 0 <= sub.clock.offset_ns < 1_000_000_000
+    assert sub.age_ns(now + 10) == now + 10 - now - sub.clock.offset_ns
+
+
+def test_a_feed_whose_clock_is_off_still_ages_its_scenes_right(
+    link: tuple[Callable[[bytes], None], ObstacleSubscriber],
+) -> None:
+    """Two unsynchronised hosts: the feed's clock 5 s behind, then 5 s ahead."""
+    put, sub = link
+    for seq, skew_ns in enumerate((-5_000_000_000, 5_000_000_000)):
+        if seq:
+            put(_scene(0, time.time_ns() + skew_ns))  # restarted, elsewhere
+        for k in range(20):
+            put(_scene(seq * 100 + k + 1, time.time_ns() + skew_ns))
+            time.sleep(0.01)
+            sub.poll()
+        _poll_until(sub, lambda: sub.scene is not None and sub.scene.seq % 100 == 20)
+        age_ms = (sub.age_ns(time.time_ns()) or 0) / 1e6
+        print(f"\nskew {skew_ns / 1e9:+.0f} s: age {age_ms:.1f} ms")  # noqa: T201
+        assert 0 <= age_ms < 50, "the skew read as age"
+        # Silent from now on (frozen): the age grows with our clock.
+        time.sleep(0.2)
+        assert (sub.age_ns(time.time_ns()) or 0) / 1e6 >= 200
 
 
 def test_restarted_feed_counting_from_zero_is_accepted(
