@@ -44,6 +44,7 @@ COMMANDS: Final = {
     "faultproxy": Command("deploy.faultproxy", "a proxy adding those faults"),
     "stallprobe": Command("deploy.stallprobe", "how late this machine wakes"),
     "certs": Command("deploy.zenoh_secure", "certificates and zenoh TLS configs"),
+    "router": Command("deploy.router", "a zenoh router for a cell across machines"),
 }
 """The subcommands by name, in the order ``swerve --help`` lists them."""
 

@@ -38,13 +38,22 @@ def _free_port() -> int:
 
 
 class Process:
-    """A project process with its stderr collected line by line."""
+    """``python ARGS`` with its stderr collected line by line (and into ``log``).
 
-    def __init__(self, args: Sequence[str], log: Path) -> None:
+    Args:
+        args: The interpreter's arguments (``-m module ...``).
+        log: Where the stderr is written as well.
+        prefix: A command to run the interpreter under, e.g. ``ip netns exec
+            NS`` (a network namespace).
+    """
+
+    def __init__(
+        self, args: Sequence[str], log: Path, *, prefix: Sequence[str] = ()
+    ) -> None:
         self.lines: list[str] = []
         self._log = log
         self.proc = subprocess.Popen(
-            [sys.executable, *args],
+            [*prefix, sys.executable, *args],
             cwd=REPO,
             stderr=subprocess.PIPE,
             stdout=subprocess.DEVNULL,

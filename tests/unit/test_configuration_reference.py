@@ -108,3 +108,13 @@ def test_the_shipped_deployment_file_writes_out_the_defaults() -> None:
     assert load_emulator(path) == EmulatorConfig()
     assert load_feed(path) == FeedConfig()
     assert load_controller(path) == ControllerConfig()
+
+
+def test_the_real_arm_example_loads_and_asks_for_a_real_arm() -> None:
+    path = REPO / "deploy" / "config" / "ur-real.toml"
+    controller = load_controller(path)
+    assert controller.robot_kind == "real"
+    assert controller.robot_host == "192.168.1.10"
+    assert controller.zenoh_config == "deploy/zenoh/client.json5"
+    assert getattr(controller.strategy_params, "k_er") == 0.16  # noqa: B009
+    assert load_feed(path).connect == ("tcp/192.168.1.20:7447",)

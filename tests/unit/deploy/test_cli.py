@@ -23,6 +23,7 @@ EXPECTED = {
     "faultproxy": "deploy.faultproxy",
     "stallprobe": "deploy.stallprobe",
     "certs": "deploy.zenoh_secure",
+    "router": "deploy.router",
 }
 
 
