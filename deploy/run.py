@@ -7,6 +7,7 @@ import json
 import logging
 import sys
 from collections.abc import Sequence
+from typing import Final
 
 from deploy.launcher import RunOptions, launch
 
@@ -23,6 +24,10 @@ examples:
 Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
 path.png and each process's log; runs/latest points at the newest run.
 """
+
+
+EXIT_ROBOT_STOPPED: Final = 3
+"""The controller's exit code when the robot stopped by itself; passed on."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -111,9 +116,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         "contacts",
         "goal_reached",
         "final_position_error_m",
+        "stopped_by",
         "run_dir",
     )
     sys.stdout.write(json.dumps({k: summary.get(k) for k in keys}, indent=2) + "\n")
+    if summary.get("controller_exit_code") == EXIT_ROBOT_STOPPED:
+        return EXIT_ROBOT_STOPPED  # the robot stopped: the controller said why
     ok = all(
         summary.get(f"{n}_exit_code") == 0 for n in ("controller", "feed", "emulator")
     )
