@@ -15,6 +15,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import suppress
 from pathlib import Path
 
 import numpy as np
@@ -263,7 +264,8 @@ class _NotTheEmulator:
                 conn, _ = self._server.accept()
             except OSError:
                 return
-            with conn, conn.makefile("rw", newline="\n") as f:
+            # The controller may drop the link at any point (it refuses and exits).
+            with conn, conn.makefile("rw", newline="\n") as f, suppress(OSError):
                 f.write("Connected: Universal Robots Dashboard Server\n")
                 f.flush()
                 for line in f:
