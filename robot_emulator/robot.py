@@ -480,8 +480,8 @@ class Robot:
 
     # ------------------------------------------- stops from outside the arm
     # What a real cell raises and the emulator cannot detect: its triggers are
-    # emulator-only dashboard commands (robot_emulator.dashboard,
-    # EMULATOR_COMMANDS); how the robot then behaves follows UR's.
+    # emulator-only dashboard commands (robot_emulator.dashboard.EmulatorEvent);
+    # how the robot then behaves follows UR's.
     def protective_stop_now(self, reason: str) -> None:
         """A protective stop (e.g. a force limit): brake at the limits, pause."""
         if self.arm.protective_stop:

@@ -12,7 +12,7 @@ import selectors
 import socket
 from typing import Final
 
-from protocol.rtde.robot_status import RobotMode
+from protocol.rtde.robot_status import RobotMode, SafetyMode
 from robot_emulator.config import EmulatorConfig
 from robot_emulator.ports.base import RECV_SIZE, Ready, ServerStats, close_socket
 from robot_emulator.programs import (
@@ -25,6 +25,9 @@ from robot_emulator.programs.ur_rtde import URRtdeProgram
 from robot_emulator.robot import Robot
 
 __all__ = ["MAX_SCRIPT_BYTES", "ScriptPort"]
+
+_RUNNABLE: Final = frozenset({SafetyMode.NORMAL, SafetyMode.REDUCED})
+"""Safety modes in which a program sent to the script port may start."""
 
 log = logging.getLogger(__name__)
 
@@ -106,8 +109,13 @@ class ScriptPort:
                 peer,
             )
             return
-        if robot.arm.protective_stop:
-            log.warning("program %s from %s refused: protective stop", name, peer)
+        if robot.arm.protective_stop or robot.safety_mode not in _RUNNABLE:
+            log.warning(
+                "program %s from %s refused: safety mode %s",
+                name,
+                peer,
+                robot.safety_mode.name,
+            )
             return
         if robot.robot_mode is not RobotMode.RUNNING:
             log.warning(

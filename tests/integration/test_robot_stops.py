@@ -327,3 +327,13 @@ def test_command_registers_owned_by_another_client_are_refused_by_name(
     line = controller.wait_for("the command registers are owned by another RTDE client")
     assert cc.CMD_SEQ_REGISTER in line
     assert "sent program" not in controller.text()
+
+
+def test_no_program_starts_while_a_safety_stop_holds_the_arm(cell: Cell) -> None:
+    cell.dashboard("emulator safeguard stop")
+    with socket.create_connection((cell.emu.host, cell.emu.port("script")), 5) as s:
+        s.sendall(b"def swerve_control():\n  sync()\nend\n")
+    cell.emu.wait_for_log(
+        r"program swerve_control from .* refused: safety mode SAFEGUARD"
+    )
+    assert cell.dashboard("programState") == ["STOPPED <unnamed>"]
