@@ -337,3 +337,24 @@ def test_no_program_starts_while_a_safety_stop_holds_the_arm(cell: Cell) -> None
         r"program swerve_control from .* refused: safety mode SAFEGUARD"
     )
     assert cell.dashboard("programState") == ["STOPPED <unnamed>"]
+
+
+def test_a_dashboard_that_does_not_answer_is_refused_with_what_to_check(
+    tmp_path: Path,
+) -> None:
+    with socket.socket() as s:  # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        closed = s.getsockname()[1]
+    controller = Process(
+        [
+            *("-m", "controller", "--robot-host", "127.0.0.1"),
+            *("--dashboard-port", str(closed)),
+        ],
+        tmp_path / "controller.log",
+    )
+    assert controller.wait(20.0) == 1, controller.text()
+    line = controller.wait_for(
+        f"cannot reach the dashboard server at 127.0.0.1:{closed}"
+    )
+    assert "is the robot on and the address right?" in line
+    assert "connected to" not in controller.text()
