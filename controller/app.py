@@ -271,9 +271,8 @@ class _Run:
             check_remote_control(dashboard)
             sent = ensure_running(dashboard, power_on=config.power_on)
         log.info(
-            "robot: %s, %s%s",
+            "robot: %s, remote control%s",
             identity.describe(),
-            "remote control",
             f"; sent {' and '.join(sent)}" if sent else "; running",
         )
         units = {"joint_speed_cap": "rad/s", "joint_accel_cap": "rad/s^2"}

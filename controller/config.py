@@ -45,7 +45,7 @@ from protocol.process.config import (
     to_table,
 )
 from protocol.process.realtime import MAX_PRIORITY
-from protocol.world.robots import UR5E, with_tool
+from protocol.world.robots import check_tool
 
 __all__ = [
     "MODES",
@@ -266,7 +266,7 @@ class ControllerConfig:
             if value is not None and not value >= 0:
                 raise ConfigError(f"{TABLE}.{key}", "must be >= 0 (0 = no cap)")
         try:
-            with_tool(UR5E, self.tool_capsules)
+            check_tool(self.tool_capsules)
         except ValueError as exc:
             raise ConfigError(f"{TABLE}.tool_capsules", str(exc)) from None
         if not self.start_tolerance_rad > 0:

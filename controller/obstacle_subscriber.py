@@ -139,17 +139,16 @@ class ObstacleSubscriber:
         ):
             self.out_of_order += 1  # an older (or repeated) scene: keep the newer
             return current
+        restarted = False
         if current is not None and scene.seq < current.seq:
             # Newer stamp, lower seq: the feed restarted.
+            restarted = True
             self.restarts_seen += 1
             log.info(
                 "obstacle feed restarted (seq %d after %d)", scene.seq, current.seq
             )
         if self.clock is not None:
-            restarted = current is not None and (
-                scene.source != current.source or scene.seq < current.seq
-            )
-            if restarted:
+            if restarted or (current is not None and scene.source != current.source):
                 self.clock.reset()  # perhaps on another host: another clock
             self.clock.observe(scene.stamp_ns, self._wall_ns())
         self.received += 1

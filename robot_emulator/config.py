@@ -18,7 +18,7 @@ from protocol.process.config import ConfigError, parse_version
 from protocol.process.config import load_config as load_layered
 from protocol.process.realtime import MAX_PRIORITY
 from protocol.wire.keys import DEFAULT_CELL, scene_key
-from protocol.world.robots import DESCRIPTIONS, with_tool
+from protocol.world.robots import DESCRIPTIONS, check_tool
 
 __all__ = [
     "DEFAULT_ROBOT",
@@ -170,7 +170,7 @@ class EmulatorConfig:
         if self.program is not None and self.program not in PROGRAMS:
             raise ConfigError(f"{TABLE}.program", f"one of {', '.join(PROGRAMS)}")
         try:
-            with_tool(DESCRIPTIONS["ur5e"], self.tool_capsules)
+            check_tool(self.tool_capsules)
         except ValueError as exc:
             raise ConfigError(f"{TABLE}.tool_capsules", str(exc)) from None
         if self.boot_mode not in BOOT_MODES:

@@ -9,23 +9,15 @@ sends nothing off this machine).
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.support.processes import REPO, EmulatorProcess
+from tests.support.processes import REPO, EmulatorProcess, free_port
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _run(args: list[str]) -> subprocess.CompletedProcess[str]:
@@ -48,7 +40,7 @@ def test_emulator_binds_elsewhere_with_allow_remote() -> None:
 
 
 def test_feed_refuses_a_non_loopback_listen_endpoint() -> None:
-    endpoint = f"tcp/0.0.0.0:{_free_port()}"
+    endpoint = f"tcp/0.0.0.0:{free_port()}"
     r = _run(["obstacle_feed", "--listen", endpoint, "--duration", "0.1"])
     assert r.returncode == 2
     assert "not a loopback endpoint" in r.stderr
@@ -68,7 +60,7 @@ def test_feed_refuses_a_zenoh_file_listening_everywhere(tmp_path: Path) -> None:
 
 
 def test_feed_listens_elsewhere_with_allow_remote() -> None:
-    endpoint = f"tcp/0.0.0.0:{_free_port()}"
+    endpoint = f"tcp/0.0.0.0:{free_port()}"
     r = _run(
         [
             "obstacle_feed",

@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -30,7 +29,7 @@ from protocol.wire.obstacles import Obstacle, Scene, Shape, encode_scene
 from protocol.world.robots import UR5E
 from protocol.world.scenario_file import load_scenario
 from robot_emulator.kinematics import capsule_segments_in_base
-from tests.support.processes import REPO, EmulatorProcess
+from tests.support.processes import REPO, EmulatorProcess, free_port
 from tests.support.rtde_client import RtdeTestClient
 
 pytestmark = pytest.mark.timeout(60)
@@ -111,13 +110,6 @@ def wait_matched(publisher: zenoh.Publisher, emu: EmulatorProcess) -> None:
     while not cast(Any, publisher.matching_status).matching:
         assert time.monotonic() < deadline, emu.log_text()
         time.sleep(0.01)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 # ------------------------------------------------------------------ scenario

@@ -13,7 +13,6 @@ import json
 import os
 import re
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -29,6 +28,7 @@ from protocol.wire.feed_description import decode_description
 from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
 from protocol.wire.obstacles import Scene, decode_scene
 from protocol.world.scenario_file import load_scenario
+from tests.support.processes import free_port
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -38,14 +38,6 @@ READY = re.compile(
     r"listening on (?P<listen>.*)$"
 )
 SUMMARY = re.compile(r"summary: (?P<scenes>\d+) scenes published")
-
-
-def free_port() -> int:
-    """A loopback TCP port nobody listens on (bind to 0, read it, close)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-    return port
 
 
 class Feed:

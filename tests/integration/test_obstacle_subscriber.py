@@ -9,7 +9,6 @@ scene kept in force, and the resubscribe recovery step.
 from __future__ import annotations
 
 import json
-import socket
 import time
 from collections.abc import Callable, Iterator
 
@@ -20,15 +19,9 @@ from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
 from protocol.process.zenoh_settings import PEER_SETTINGS
 from protocol.wire.keys import scene_key
 from protocol.wire.obstacles import Obstacle, Scene, Shape, encode_scene
+from tests.support.processes import free_port
 
 pytestmark = pytest.mark.timeout(60)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _scene(seq: int, stamp_ns: int, x: float = 0.5) -> bytes:
@@ -38,7 +31,7 @@ def _scene(seq: int, stamp_ns: int, x: float = 0.5) -> bytes:
 
 @pytest.fixture
 def endpoint() -> str:
-    return f"tcp/127.0.0.1:{_free_port()}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 @pytest.fixture

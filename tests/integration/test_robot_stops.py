@@ -23,7 +23,7 @@ import pytest
 
 from protocol.rtde import command_channel as cc
 from tests.support.cell import CASE2, Cell, Process
-from tests.support.processes import EmulatorProcess
+from tests.support.processes import EmulatorProcess, free_port
 from tests.support.rtde_client import RtdeTestClient
 
 EXIT_ROBOT_STOPPED = 3
@@ -342,9 +342,7 @@ def test_no_program_starts_while_a_safety_stop_holds_the_arm(cell: Cell) -> None
 def test_a_dashboard_that_does_not_answer_is_refused_with_what_to_check(
     tmp_path: Path,
 ) -> None:
-    with socket.socket() as s:  # a port nobody listens on
-        s.bind(("127.0.0.1", 0))
-        closed = s.getsockname()[1]
+    closed = free_port()
     controller = Process(
         [
             *("-m", "controller", "--robot-host", "127.0.0.1"),

@@ -23,7 +23,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -56,6 +55,7 @@ from protocol.wire.obstacles import (
     decode_scene,
     encode_scene,
 )
+from tests.support.processes import free_port
 
 pytestmark = pytest.mark.timeout(40)
 
@@ -70,12 +70,6 @@ after its declarations have had 0.5 s to propagate."""
 
 
 # ---------------------------------------------------- helpers
-def free_port() -> int:
-    """A loopback TCP port nobody listens on (bind to 0, read it, close)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-    return port
 
 
 @dataclass(frozen=True)

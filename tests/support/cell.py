@@ -21,20 +21,13 @@ from pathlib import Path
 from typing import Any
 
 from protocol.rtde import command_channel as cc
-from tests.support.processes import REPO, EmulatorProcess
+from tests.support.processes import REPO, EmulatorProcess, free_port
 from tests.support.rtde_client import RtdeTestClient
 
 __all__ = ["CASE2", "Cell", "Process"]
 
 CASE2 = ("--scenario", "case2", "--set", "q0=0,-1.9,1.9,-1.57,-1.57,0")
 """The emulator at case 2's start pose, with its ground truth (a static sphere)."""
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 class Process:
@@ -106,7 +99,7 @@ class Cell:
     def __init__(self, tmp: Path, emulator: EmulatorProcess) -> None:
         self.tmp = tmp
         self.emu = emulator
-        self.feed_port = _free_port()
+        self.feed_port = free_port()
         self.feed = Process(
             [
                 *("-m", "obstacle_feed", "--scenario", "case2", "--duration", "0"),

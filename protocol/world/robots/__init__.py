@@ -15,7 +15,7 @@ from typing import Final
 
 from protocol.world.robots.description import Capsule, Point3, RobotDescription
 from protocol.world.robots.iiwa7 import IIWA7
-from protocol.world.robots.tool import with_tool
+from protocol.world.robots.tool import check_tool, with_tool
 from protocol.world.robots.ur5e import UR5E
 
 __all__ = [
@@ -25,6 +25,7 @@ __all__ = [
     "Capsule",
     "Point3",
     "RobotDescription",
+    "check_tool",
     "get_description",
     "with_tool",
 ]

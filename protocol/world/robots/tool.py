@@ -19,10 +19,34 @@ from typing import Final
 
 from protocol.world.robots.description import Capsule, RobotDescription
 
-__all__ = ["TOOL_CAPSULE_FIELDS", "with_tool"]
+__all__ = ["TOOL_CAPSULE_FIELDS", "check_tool", "with_tool"]
 
 TOOL_CAPSULE_FIELDS: Final = 7
 """Numbers per tool capsule: two endpoints (3 + 3) and the radius."""
+
+
+def check_tool(capsules: Sequence[Sequence[float]]) -> None:
+    """Raise if ``capsules`` is not a list of tool capsules (see :func:`with_tool`).
+
+    Raises:
+        ValueError: A capsule that is not seven finite numbers with a radius
+            > 0 (the message names which).
+    """
+    _tool_capsules(0, capsules)
+
+
+def _tool_capsules(link: int, capsules: Sequence[Sequence[float]]) -> list[Capsule]:
+    added = []
+    for i, numbers in enumerate(capsules):
+        values = tuple(float(x) for x in numbers)
+        if len(values) != TOOL_CAPSULE_FIELDS or not all(map(math.isfinite, values)):
+            msg = (
+                f"tool capsule {i}: need {TOOL_CAPSULE_FIELDS} finite numbers "
+                f"[x0, y0, z0, x1, y1, z1, radius] in the flange frame, got {numbers!r}"
+            )
+            raise ValueError(msg)
+        added.append(Capsule(link, values[0:3], values[3:6], values[6], f"tool_{i}"))
+    return added
 
 
 def with_tool(
@@ -40,21 +64,9 @@ def with_tool(
         capsules appended.
 
     Raises:
-        ValueError: A capsule that is not seven finite numbers with a radius
-            > 0 (the message names which).
+        ValueError: As :func:`check_tool`.
     """
     if not capsules:
         return description
-    added = []
-    for i, numbers in enumerate(capsules):
-        values = tuple(float(x) for x in numbers)
-        if len(values) != TOOL_CAPSULE_FIELDS or not all(map(math.isfinite, values)):
-            msg = (
-                f"tool capsule {i}: need {TOOL_CAPSULE_FIELDS} finite numbers "
-                f"[x0, y0, z0, x1, y1, z1, radius] in the flange frame, got {numbers!r}"
-            )
-            raise ValueError(msg)
-        added.append(
-            Capsule(description.dof, values[0:3], values[3:6], values[6], f"tool_{i}")
-        )
+    added = _tool_capsules(description.dof, capsules)
     return dataclasses.replace(description, capsules=(*description.capsules, *added))
