@@ -2,7 +2,7 @@
 
 * The JSON Schema (``docs/obstacle-message.schema.json``) accepts what swerve's own
   encoder writes and refuses what its decoder refuses, for the cases it can
-  express. ``jsonschema`` is not a dependency: :func:`validate` implements the
+  express. ``jsonschema`` is not a dependency: :func:`errors` implements the
   keywords the schema uses, and a test holds the schema to those.
 * The example (``examples/publish_obstacles.py``) stays under 40 lines and
   imports nothing but the standard library, zenoh and msgpack.
@@ -185,7 +185,7 @@ def test_schema_uses_only_the_keywords_the_validator_implements(
     schema: dict[str, Any],
 ) -> None:
     unknown = set(schema_keywords(schema)) - KEYWORDS - ANNOTATIONS
-    assert not unknown, f"teach validate() these keywords first: {sorted(unknown)}"
+    assert not unknown, f"teach errors() these keywords first: {sorted(unknown)}"
 
 
 def test_schema_accepts_what_swerve_encodes(schema: dict[str, Any]) -> None:
