@@ -19,7 +19,7 @@ UV_COMPILE := $(UV) pip compile --quiet --generate-hashes --universal \
 	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
 STRESS_ARGS ?= tests/integration tests/interop
 
-.PHONY: run kernels test unit integration test-stress test-latest lock lint typecheck imports bench bench-emulator bench-faultproxy paper compare cell soak faults fuzz clean help
+.PHONY: run kernels test unit integration test-stress test-latest lock lint typecheck imports bench bench-peers bench-emulator bench-faultproxy paper compare cell soak faults fuzz clean help
 
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
@@ -32,6 +32,8 @@ help:
 	@echo "make kernels         compile the safety layer's kernels (JIT cache and ahead of time)"
 	@echo "make lock            refresh requirements/*.lock to the newest releases pyproject admits"
 	@echo "make bench           controller loop over 60 s and step cost vs obstacle count (JSON)"
+	@echo "make bench-peers     swerve, pink and mink on one scenario in one run (pink and"
+	@echo "                     mink in .venv-peers): bench-results/peers.json"
 	@echo "make bench-emulator  emulator output period, overruns, input latency (JSON)"
 	@echo "make bench-faultproxy the fault proxy's own latency: pings through it, faults off"
 	@echo "make paper           reproduce the paper's Table 2 (ideal vs networked, 3 cases x 3 modes)"
@@ -124,9 +126,24 @@ lock: $(DEV_STAMP)
 	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in -c requirements/dev.lock -o requirements/runtime.lock
 	$(UV_COMPILE) --upgrade pyproject.toml requirements/build.in --extra dev --extra fuzz -c requirements/dev.lock -o requirements/fuzz.lock
 	$(UV_COMPILE) requirements/bootstrap.in -c requirements/dev.lock -o requirements/bootstrap.lock
+	$(UV_COMPILE) --upgrade requirements/peers.in -o requirements/peers.lock
 
 bench: $(DEV_STAMP) kernels
 	$(BIN)/python tests/bench/bench_controller.py $(ARGS)
+
+# The peer benchmark (docs/performance.md, "Against pink and mink"): pink and
+# mink in a venv of their own, from their own hash-checked lock, never in
+# swerve's dependencies.
+PEERS := .venv-peers
+PEERS_STAMP := $(PEERS)/.stamp
+$(PEERS_STAMP): requirements/peers.lock $(RUN_STAMP)
+	test -x $(PEERS)/bin/python || $(PYTHON) -m venv $(PEERS)
+	$(UV) pip install --quiet --python $(PEERS)/bin/python --require-hashes --no-deps -r requirements/peers.lock
+	$(PEERS)/bin/python -m pip --disable-pip-version-check check
+	touch $(PEERS_STAMP)
+
+bench-peers: $(DEV_STAMP) kernels $(PEERS_STAMP)
+	$(BIN)/python tests/bench/bench_peers.py --peer-python $(PEERS)/bin/python $(ARGS)
 
 paper: kernels
 	$(BIN)/python -m deploy.paper $(ARGS)

@@ -1,0 +1,168 @@
+"""swerve's entry of the peer benchmark (run in the project's environment).
+
+One :meth:`controller.policy.CyclePolicy.cycle` per step, as the networked
+controller runs it: kinematics, every capsule-obstacle distance, the strategy
+(``clik_repulsive`` mode I unless ``--strategy``), the safety layer (obstacle
+rows with the obstacles' velocities, self rows, joint-limit dampers, the
+separation-dependent speed cap, the QP when the command must change) and the
+command guard. swerve gets the target's analytic velocity as its planned twist
+and the sphere's velocity in its obstacle message. Self pairs: the 11 the
+controller selects for the UR5e (``default``) or every pair that is neither on
+one link nor on adjacent links nor invariant (``all``: 14), or none.
+
+Timed per step: the cycle. Not timed: building the task reference and the
+obstacle messages (what the loop receives), the integration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
+
+from controller.command_guard import CommandGuard
+from controller.geometry import SceneBuilder
+from controller.loop import ControlStep
+from controller.model import RobotModel
+from controller.native import BACKEND
+from controller.policy import CyclePolicy
+from controller.safety import SafetyLayer, SafetyParams
+from controller.self_collision import SelectionSettings, SelfCollision
+from controller.strategies import build_strategy
+from controller.strategies.base import TaskReference
+from protocol.wire.obstacles import Obstacle, Shape
+from tests.bench.peers.common import EntryArgs, report, run_steps
+from tests.bench.peers.scenario import (
+    CHECK_CONFIGURATIONS,
+    D_INFLUENCE,
+    D_SAFE,
+    DT,
+    POLE_BOTTOM,
+    POLE_RADIUS,
+    POLE_TOP,
+    Q0,
+    ROBOT,
+    SPHERE_RADIUS,
+    Scenario,
+)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--warmup", type=int, default=100)
+    parser.add_argument(
+        "--self-pairs", choices=("default", "all", "none"), default="default"
+    )
+    parser.add_argument("--strategy", default="clik_repulsive")
+    parser.add_argument("--out", type=Path, required=True)
+    ns = parser.parse_args()
+    args = EntryArgs(ns.steps, ns.warmup, ns.self_pairs != "none", ns.out)
+    model = RobotModel.from_description(ROBOT)
+    model.update(Q0)
+    if ns.self_pairs == "none":
+        self_collision = SelfCollision(model, ())
+    else:
+        settings = (
+            SelectionSettings(never_within=None) if ns.self_pairs == "all" else None
+        )
+        self_collision = SelfCollision.for_model(model, q_start=Q0, settings=settings)
+    layer = SafetyLayer(
+        ROBOT.qd_max,
+        ROBOT.qdd_max,
+        ROBOT.q_min,
+        ROBOT.q_max,
+        DT,
+        SafetyParams(d_safe=D_SAFE, d_influence=D_INFLUENCE),
+    )
+    policy = CyclePolicy(
+        ControlStep(model, build_strategy(ns.strategy, mode="I")),
+        CommandGuard(ROBOT.qd_max, ROBOT.qdd_max, DT),
+        layer,
+        self_collision=self_collision,
+    )
+    policy.prepare()
+    policy.reset(np.zeros(ROBOT.dof))
+    scenario = Scenario.at_start()
+    pole = Obstacle(
+        2,
+        Shape.CAPSULE,
+        tuple((POLE_BOTTOM + POLE_TOP) / 2),
+        size=(POLE_RADIUS, float(np.linalg.norm(POLE_TOP - POLE_BOTTOM)) / 2),
+    )
+    no_rotation = np.zeros(3)
+    references: list[TaskReference] = []
+    scenes: list[tuple[Obstacle, ...]] = []
+    measured = np.zeros(ROBOT.dof)
+
+    def prepare(t: float, q: np.ndarray) -> None:
+        p, v = scenario.target(t)
+        centre, velocity = scenario.sphere(t)
+        references[:] = [TaskReference(p, scenario.R0, v, no_rotation)]
+        scenes[:] = [
+            (
+                Obstacle(
+                    1,
+                    Shape.SPHERE,
+                    tuple(centre),
+                    size=(SPHERE_RADIUS,),
+                    velocity=tuple(velocity),
+                ),
+                pole,
+            )
+        ]
+
+    def step(q: np.ndarray) -> np.ndarray:
+        nonlocal measured
+        decision = policy.cycle(
+            q,
+            measured,
+            scenes[0],
+            age_s=0.0,
+            reference=references[0],
+            dt=DT,
+        )
+        measured = decision.qd
+        return decision.qd
+
+    tcps = []
+    for q in CHECK_CONFIGURATIONS:
+        model.update(q)
+        tcps.append(model.tcp_position().tolist())
+    model.update(Q0)
+    prepare(0.0, Q0)
+    names = [c.name for c in ROBOT.capsules]
+    scene = SceneBuilder(model)(scenes[0])
+    d = scene.d.reshape(2, len(names))
+    checks = {
+        "tcp": tcps,
+        "wrist_3_sphere": float(d[0, names.index("wrist_3")]),
+        "upper_arm_pole": float(d[1, names.index("upper_arm")]),
+    }
+    times, qs = run_steps(args, Q0, prepare, step)
+    label = "swerve" if ns.strategy == "clik_repulsive" else f"swerve {ns.strategy}"
+    report(
+        args,
+        entry=label if ns.self_pairs != "all" else f"{label} (all self pairs)",
+        pairs=2 * len(names) + len(self_collision.a),
+        versions={
+            "swerve": metadata.version("swerve"),
+            "pin": metadata.version("pin"),
+            "numpy": metadata.version("numpy"),
+            "kernels": str(BACKEND),
+        },
+        feed_forward="the target's velocity (planned twist) and the sphere's velocity",
+        checks=checks,
+        times_ns=times,
+        q=qs,
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
