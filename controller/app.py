@@ -535,7 +535,7 @@ class _Run:
             obstacles = scene.obstacles if scene is not None else ()
             if self.arm_link is not None:
                 obstacles = self.arm_link.obstacles(obstacles)
-            decision = policy.cycle(
+            decision = policy.decide(
                 q,
                 state.qd,
                 obstacles,
@@ -543,8 +543,6 @@ class _Run:
                 reference=reference,
                 dt=dt,
             )
-            for event in decision.events:
-                log.warning("%s", event)
             link_qd = decision.qd
             mode = (
                 cc.CommandMode.STOP
@@ -552,11 +550,15 @@ class _Run:
                 else cc.CommandMode.SPEEDJ
             )
             sent = self._send(seq, link_qd, mode)
+            sent_ns = time.monotonic_ns()
+            # The bookkeeping the robot does not wait for: after the send.
+            decision = policy.account(decision)
+            for event in decision.events:
+                log.warning("%s", event)
             d_min = decision.d_min
             activation = decision.activation
             strategy_qd = decision.step.qd if decision.step is not None else link_qd
             filtered = decision.safety is not None and decision.safety.modified
-            sent_ns = time.monotonic_ns()
             compute_ns = sent_ns - state.received_ns
             if state.skipped or compute_ns > PERIOD_NS:
                 self.deadline_misses += 1

@@ -24,13 +24,18 @@ commanded velocity never jumps.
 from __future__ import annotations
 
 import enum
+import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 __all__ = ["CommandGuard", "GuardVerdict"]
+
+
+def _ratio(value: float, limit: float) -> float:
+    return abs(value) / limit
+
 
 _F64 = npt.NDArray[np.float64]
 
@@ -71,6 +76,9 @@ class CommandGuard:
             msg = "limits and dt must be > 0"
             raise ValueError(msg)
         self._previous = np.zeros_like(self.qd_max)
+        self._previous_list: list[float] = self._previous.tolist()
+        self._qd_max_list: list[float] = self.qd_max.tolist()
+        self._dqd_max_list: list[float] = self.dqd_max.tolist()
         self._out = np.zeros_like(self.qd_max)
         self.speed_clamps = 0
         self.accel_clamps = 0
@@ -91,6 +99,7 @@ class CommandGuard:
             self._previous[:] = 0.0
         else:
             np.clip(qd, -self.qd_max, self.qd_max, out=self._previous)
+        self._previous_list = self._previous.tolist()
 
     def __call__(self, qd: npt.ArrayLike) -> tuple[_F64, GuardVerdict]:
         """Check one command.
@@ -104,24 +113,31 @@ class CommandGuard:
             previous one in place: the caller sends STOP and should
             :meth:`reset` from the measured velocity afterwards.
         """
-        cmd: Any = np.asarray(qd, dtype=np.float64)
+        cmd = np.asarray(qd, dtype=np.float64)
         out = self._out
-        if cmd.shape != out.shape or not np.all(np.isfinite(cmd)):
+        # Scalar arithmetic on the n floats: the same IEEE operations as the
+        # array form, without a numpy call per step (each costs ~1 us here).
+        values = cmd.tolist() if cmd.shape == out.shape else None
+        if values is None or not all(map(math.isfinite, values)):
             self.blocked += 1
             out[:] = 0.0
             return out, GuardVerdict.BLOCKED
         verdict = GuardVerdict.PASSED
-        speed_ratio = float(np.max(np.abs(cmd) / self.qd_max))
+        speed_ratio = max(map(_ratio, values, self._qd_max_list))
         if speed_ratio > 1.0:
-            cmd = cmd / speed_ratio
+            values = [v / speed_ratio for v in values]
             self.speed_clamps += 1
             verdict = GuardVerdict.CLAMPED
-        change = cmd - self._previous
-        accel_ratio = float(np.max(np.abs(change) / self.dqd_max))
+        previous = self._previous_list
+        change = [v - p for v, p in zip(values, previous, strict=True)]
+        accel_ratio = max(map(_ratio, change, self._dqd_max_list))
         if accel_ratio > 1.0:
-            cmd = self._previous + change / accel_ratio
+            values = [
+                p + c / accel_ratio for p, c in zip(previous, change, strict=True)
+            ]
             self.accel_clamps += 1
             verdict = GuardVerdict.CLAMPED
-        out[:] = cmd
-        self._previous[:] = cmd
+        out[:] = values
+        self._previous[:] = values
+        self._previous_list = values
         return out, verdict

@@ -84,6 +84,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from controller import native
 from controller.arrays import BoolArray, IndexArray, Matrix, Vector
 from controller.errors import ControllerError
 from controller.model import CapsuleSegments, RobotModel
@@ -112,12 +113,7 @@ _TINY_DENOMINATOR: Final = 1e-30
 """Floor of ``a e - b^2`` [m^4], so parallel segments divide by a positive number."""
 _BOX_CACHE_SIZE: Final = 256
 """Distinct box sizes kept as coal objects before the cache is reset."""
-_SHAPE_CODE: Final = {Shape.SPHERE: 0.0, Shape.CAPSULE: 1.0, Shape.BOX: 2.0}
-"""Shape of each obstacle as a number in the per-obstacle table (sphere: 0)."""
-_NO_ROWS: Final = np.zeros(0, dtype=np.intp)
 _NO_EXPLICIT: Final = (np.zeros(0, dtype=np.bool_), np.zeros((0, 3)))
-_TABLE_COLUMNS: Final = 11
-"""Columns of the per-obstacle rows (see ``SceneBuilder._table``)."""
 
 
 class SegmentCase(enum.IntEnum):
@@ -707,40 +703,26 @@ class _ObstacleTable(NamedTuple):
     """Per-obstacle arrays of one obstacle list (N obstacles, m capsules).
 
     Attributes:
-        p_h: Rows ``[x, y, z, 1, |P|^2]`` of the centres [m, m^2], (N, 5).
-        position: Centres in the base frame [m], (N, 3).
+        q0: Reference segment starts [m], (N, 3): the centre, or a capsule's
+            axis start ``centre - half_length * axis``.
+        d2: Reference segment vectors [m], (N, 3): zero, or a capsule's
+            ``2 half_length axis``.
         velocity: Velocities [m/s], (N, 3).
         speed: Speeds [m/s], (N,).
         rho: Radii about the reference segment [m] (0 for boxes), (N,).
         radius_sum: ``r_capsule + rho`` per pair [m], (N, m).
         ids: Feed ids, (N,).
-        code: Shape codes (:data:`_SHAPE_CODE`), (N,).
-        all_spheres: Whether every obstacle is a sphere.
-        zeros: Zeros (N, m) (``t`` of sphere pairs; read-only).
-        q0: Reference segment starts [m], (N, 3): the centre, or a capsule's
-            axis start ``centre - half_length * axis``.
-        d2: Reference segment vectors [m], (N, 3): zero, or a capsule's
-            ``2 half_length axis``.
-        spheres: Row indices of the spheres.
-        capsules: Row indices of the capsules.
         boxes: Row indices of the boxes.
     """
 
-    p_h: Matrix
-    position: Matrix
+    q0: Matrix
+    d2: Matrix
     velocity: Matrix
     speed: Vector
     rho: Vector
     radius_sum: Matrix
     ids: IndexArray
-    code: Vector
-    all_spheres: bool
-    zeros: Matrix
-    q0: Matrix
-    d2: Matrix
-    spheres: IndexArray
-    capsules: IndexArray
-    boxes: IndexArray
+    boxes: list[int]
 
 
 class SceneBuilder:
@@ -766,21 +748,13 @@ class SceneBuilder:
         self._last_obstacles: tuple[Obstacle, ...] | None = None
         self._last_table: _ObstacleTable | None = None
         self._radii = model.capsule_radii
-        self._rows: dict[int, IndexArray] = {}
-
-    def _all_rows(self, count: int) -> IndexArray:
-        """``arange(count)``, cached (read-only)."""
-        rows = self._rows.get(count)
-        if rows is None:
-            rows = np.arange(count, dtype=np.intp)
-            if len(self._rows) < _BOX_CACHE_SIZE:
-                self._rows[count] = rows
-        return rows
 
     def __call__(self, obstacles: Sequence[Obstacle]) -> DistanceScene:
         r"""Distances of every capsule to every obstacle, without Jacobians.
 
-        Call after ``model.update(q)``.
+        Call after ``model.update(q)``. Spheres and capsules take one
+        compiled pass (:func:`controller.kernels.segment_pairs`: a sphere is
+        an axis of length 0); boxes go through coal.
 
         Args:
             obstacles: The obstacles in the base frame (protocol schema).
@@ -795,38 +769,15 @@ class SceneBuilder:
         seg = model.capsule_segments()
         m = seg.p0.shape[0]
         table = self._table(obstacles)
-        if table.all_spheres:
-            # The common case: no scatter, no masks.
-            x, d_o = _sphere_pairs(seg, table.p_h)
-            return DistanceScene(
-                model,
-                d=d_o - table.radius_sum,
-                d_o=d_o,
-                x=x,
-                t=table.zeros,
-                q0=table.position,
-                d2=table.d2,
-                rho=table.rho,
-                obstacle_ids=table.ids,
-                obstacle_velocity=table.velocity,
-                obstacle_speed=table.speed,
-            )
-        sphere, capsule = table.spheres, table.capsules
-        if capsule.size == count:
-            x, t, d_o = _capsule_pairs(seg, table.q0, table.d2)
-        else:
-            x = np.zeros((count, m))
-            t = np.zeros((count, m))
-            d_o = np.zeros((count, m))
-            if sphere.size:
-                x[sphere], d_o[sphere] = _sphere_pairs(seg, table.p_h[sphere])
-            if capsule.size:
-                x[capsule], t[capsule], d_o[capsule] = _capsule_pairs(
-                    seg, table.q0[capsule], table.d2[capsule]
-                )
+        x = np.empty((count, m))
+        t = np.empty((count, m))
+        d_o = np.empty((count, m))
+        native.segment_pairs(
+            seg.p0, seg.d_l, seg.l2, seg.inv_l2, table.q0, table.d2, x, t, d_o
+        )
         d = d_o - table.radius_sum
         explicit: dict[int, tuple[Vector, Vector]] = {}
-        for j in table.boxes.tolist():
+        for j in table.boxes:
             self._box_pairs(obstacles[j], j, seg, d=d, d_o=d_o, x=x, out=explicit)
         return DistanceScene(
             model,
@@ -846,69 +797,46 @@ class SceneBuilder:
     def _table(self, obstacles: Sequence[Obstacle]) -> _ObstacleTable:
         """Every per-obstacle number, in arrays.
 
-        One pass over the dataclasses builds rows ``[x, y, z, 1, |P|^2]``
-        (the sphere products' input), velocity, radius about the reference
-        segment (0 for a box), id and shape code: cheaper than one numpy call
-        per field. Capsules add their axes (:func:`_capsule_axis`). A tuple
-        of frozen obstacles that is the very object of the previous call (the
+        One pass over the dataclasses in plain Python builds a row per
+        obstacle (reference segment start and vector, velocity, speed,
+        radius about the segment, id), then one array holds them all: numpy
+        calls cost more than this arithmetic on a few obstacles. A box's
+        segment is its centre (its distances come from coal). A tuple of
+        frozen obstacles that is the very object of the previous call (the
         loop re-using a scene until the feed sends the next) is not read
         again.
         """
         if obstacles is self._last_obstacles and self._last_table is not None:
             return self._last_table
-        rows = np.array(
-            [
-                (
-                    x,
-                    y,
-                    z,
-                    1.0,
-                    x * x + y * y + z * z,
-                    *o.velocity,
-                    0.0 if o.shape == Shape.BOX else o.size[0],
-                    o.id,
-                    _SHAPE_CODE[o.shape],
+        rows = []
+        boxes = []
+        for j, o in enumerate(obstacles):
+            x, y, z = o.position
+            vx, vy, vz = o.velocity
+            speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+            shape = o.shape
+            if shape is Shape.CAPSULE:
+                ax, ay, az, bx, by, bz = _capsule_axis(o)
+                rows.append(
+                    (ax, ay, az, bx, by, bz, vx, vy, vz, speed, o.size[0], o.id)
                 )
-                for o in obstacles
-                for x, y, z in (o.position,)
-            ],
-            dtype=np.float64,
-        ).reshape(-1, _TABLE_COLUMNS)
-        count = rows.shape[0]
-        velocity = rows[:, 5:8]
-        rho = rows[:, 8]
-        code = rows[:, 10]
-        # The sphere code is 0: any non-zero code means another shape.
-        all_spheres = not code.any()
-        if all_spheres:
-            spheres = self._all_rows(count)
-            capsules = boxes = _NO_ROWS
-        else:
-            spheres = np.flatnonzero(code == _SHAPE_CODE[Shape.SPHERE])
-            capsules = np.flatnonzero(code == _SHAPE_CODE[Shape.CAPSULE])
-            boxes = np.flatnonzero(code == _SHAPE_CODE[Shape.BOX])
-        q0 = rows[:, :3]
-        d2 = np.zeros((count, 3))
-        if capsules.size:
-            axes = np.array([_capsule_axis(obstacles[j]) for j in capsules.tolist()])
-            q0 = q0.copy()
-            q0[capsules] = axes[:, :3]
-            d2[capsules] = axes[:, 3:]
+                continue
+            if shape is Shape.BOX:
+                boxes.append(j)
+                rho = 0.0
+            else:
+                rho = o.size[0]
+            rows.append((x, y, z, 0.0, 0.0, 0.0, vx, vy, vz, speed, rho, o.id))
+        values = np.array(rows, dtype=np.float64)
+        rho_column = values[:, 10]
         table = _ObstacleTable(
-            p_h=rows[:, :5],
-            position=rows[:, :3],
-            velocity=velocity,
-            speed=np.sqrt(_dot(velocity, velocity)),
-            rho=rho,
-            radius_sum=self._radii[None, :] + rho[:, None],
-            ids=rows[:, 9].astype(np.intp),
-            code=code,
-            all_spheres=all_spheres,
-            zeros=np.zeros((count, self._radii.shape[0])),
-            q0=q0,
-            d2=d2,
-            spheres=spheres,
-            capsules=capsules,
+            q0=values[:, 0:3],
+            d2=values[:, 3:6],
+            velocity=values[:, 6:9],
+            speed=values[:, 9],
+            rho=rho_column,
+            radius_sum=self._radii[None, :] + rho_column[:, None],
+            ids=values[:, 11].astype(np.intp),
             boxes=boxes,
         )
         if isinstance(obstacles, tuple):

@@ -58,9 +58,12 @@ from controller.kernel_codes import (
 # The status codes and table layouts are controller.kernel_codes'.
 __all__ = [
     "box_qp",
+    "clik_step",
+    "gram_solve",
     "layer_filter",
     "layer_problem",
     "obstacle_rows",
+    "segment_pairs",
     "self_pairs",
 ]
 
@@ -71,6 +74,8 @@ _SELF_TINY_DISTANCE = 1e-9
 _NOT_ALONG_X = 0.9
 _TINY_DENOMINATOR = 1e-30
 """As :func:`controller.geometry.segment_parameters`."""
+_TINY_LENGTH2 = 1e-24
+"""As :mod:`controller.geometry`: a shorter segment [m^2] is a point."""
 
 
 @numba.njit(cache=True, nogil=True)
@@ -111,6 +116,357 @@ def _perpendicular(ax: float, ay: float, az: float) -> tuple[float, float, float
         vx, vy, vz = -az, 0.0, ax
     length = math.sqrt(vx * vx + vy * vy + vz * vz)
     return vx / length, vy / length, vz / length
+
+
+@numba.njit(
+    "void(float64[:, :], float64[:, :], float64[:], float64[:], float64[:, :], "
+    "float64[:, :], float64[:, :], float64[:, :], float64[:, :])",
+    cache=True,
+    nogil=True,
+)
+def segment_pairs(  # noqa: PLR0917 (compiled calls are positional)
+    p0: np.ndarray,
+    d_l: np.ndarray,
+    l2: np.ndarray,
+    inv_l2: np.ndarray,
+    q0: np.ndarray,
+    d2: np.ndarray,
+    x: np.ndarray,
+    t: np.ndarray,
+    d_o: np.ndarray,
+) -> None:
+    """Every (obstacle axis, link axis) pair's closest points, in one pass.
+
+    The loop form of ``controller.geometry._capsule_pairs`` (Ericson's clamped
+    parameters, ``_closest_parameters``) for the links ``p0 + s d_l`` (m) and
+    the obstacle axes ``q0 + t d2`` (N); a sphere is an axis of length 0
+    (``d2 = 0``), for which it gives the paper's eqs. 4-6
+    (``controller.geometry._sphere_pairs``). Writes ``x`` (= ``s``, on the
+    link), ``t`` (on the obstacle axis) and the axis distance ``d_o`` [m],
+    each (N, m).
+    """
+    m = p0.shape[0]
+    for j in range(q0.shape[0]):
+        qx, qy, qz = q0[j, 0], q0[j, 1], q0[j, 2]
+        ex, ey, ez = d2[j, 0], d2[j, 1], d2[j, 2]
+        e = ex * ex + ey * ey + ez * ez
+        inv_e = 0.0 if e < _TINY_LENGTH2 else 1.0 / max(e, _TINY_LENGTH2)
+        for k in range(m):
+            lx, ly, lz = d_l[k, 0], d_l[k, 1], d_l[k, 2]
+            rx, ry, rz = p0[k, 0] - qx, p0[k, 1] - qy, p0[k, 2] - qz
+            a = l2[k]
+            b = lx * ex + ly * ey + lz * ez
+            c = lx * rx + ly * ry + lz * rz
+            f = ex * rx + ey * ry + ez * rz
+            denom = max(a * e - b * b, _TINY_DENOMINATOR)
+            s0 = min(max((b * f - c * e) / denom, 0.0), 1.0)
+            tt = min(max((b * s0 + f) * inv_e, 0.0), 1.0)
+            s = min(max((b * tt - c) * inv_l2[k], 0.0), 1.0)
+            dx = rx + s * lx - tt * ex
+            dy = ry + s * ly - tt * ey
+            dz = rz + s * lz - tt * ez
+            x[j, k] = s
+            t[j, k] = tt
+            d_o[j, k] = math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cholesky(g: np.ndarray, k: int) -> bool:
+    """``G = L L^T`` in place (lower triangle of ``g[:k, :k]``); False unless PD."""
+    for j in range(k):
+        diag = g[j, j]
+        for c in range(j):
+            diag -= g[j, c] * g[j, c]
+        if not diag > 0.0:
+            return False
+        diag = math.sqrt(diag)
+        g[j, j] = diag
+        for i in range(j + 1, k):
+            acc = g[i, j]
+            for c in range(j):
+                acc -= g[i, c] * g[j, c]
+            g[i, j] = acc / diag
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _cholesky_solve(g: np.ndarray, k: int, b: np.ndarray, y: np.ndarray) -> None:
+    """``y = (L L^T)^-1 b`` with ``L`` from :func:`_cholesky` (``y`` may be ``b``)."""
+    for i in range(k):
+        acc = b[i]
+        for c in range(i):
+            acc -= g[i, c] * y[c]
+        y[i] = acc / g[i, i]
+    for i in range(k - 1, -1, -1):
+        acc = y[i]
+        for c in range(i + 1, k):
+            acc -= g[c, i] * y[c]
+        y[i] = acc / g[i, i]
+
+
+@numba.njit(cache=True, nogil=True)
+def _gram(a: np.ndarray, k: int, n: int, shift: float, g: np.ndarray) -> None:
+    """Lower triangle of ``a[:k] a[:k]^T - shift I`` into ``g``."""
+    for i in range(k):
+        for j in range(i + 1):
+            acc = 0.0
+            for c in range(n):
+                acc += a[i, c] * a[j, c]
+            g[i, j] = acc - shift if i == j else acc
+
+
+@numba.njit(cache=True, nogil=True)
+def _undamped_solve(  # noqa: PLR0917 (compiled calls are positional)
+    a: np.ndarray,
+    k: int,
+    epsilon: float,
+    gram: np.ndarray,
+    b: np.ndarray,
+    y: np.ndarray,
+) -> bool:
+    """``y = (a a^T)^-1 b`` if ``sigma_min(a[:k]) >= epsilon``, else False.
+
+    ``lambda = 0`` of eq. 2 exactly when ``a a^T - epsilon^2 I`` is positive
+    definite: one Cholesky factorisation decides, a second one solves.
+    """
+    n = a.shape[1]
+    if k > n:
+        return False
+    _gram(a, k, n, epsilon * epsilon, gram)
+    if not _cholesky(gram, k):
+        return False
+    _gram(a, k, n, 0.0, gram)
+    if not _cholesky(gram, k):
+        return False
+    _cholesky_solve(gram, k, b, y)
+    return True
+
+
+@numba.njit(
+    "intp(float64[:, :], float64[:], float64, float64[:, :], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def gram_solve(
+    a: np.ndarray, b: np.ndarray, epsilon: float, gram: np.ndarray, y: np.ndarray
+) -> int:
+    """``y = (J J^T)^-1 b`` with ``J = a`` (k, n), when eq. 2 needs no damping.
+
+    ``lambda = 0`` exactly when ``sigma_min(J) >= epsilon``, i.e. when ``J J^T
+    - epsilon^2 I`` is positive definite: one Cholesky factorisation of it
+    decides, and a second one of ``J J^T`` solves. Returns 1 with ``y``
+    written, or 0 when damping (or the pseudo-inverse) is needed or ``k >
+    n``: the caller then takes the general path
+    (``controller.strategies.clik_repulsive._gram_solve_lapack``), which
+    finds ``sigma_min`` itself. ``gram`` (k, k) is scratch.
+    """
+    return 1 if _undamped_solve(a, a.shape[0], epsilon, gram, b, y) else 0
+
+
+@numba.njit(
+    "intp(float64[:, :], float64[:, :], float64[:], float64[:, :], float64[:], "
+    "float64[:, :], float64[:], float64[:], float64[:], float64[:], "
+    "float64[:], float64[:], float64[:], float64[:], "
+    "float64[:, :], float64[:, :], intp[:], float64[:, :], float64[:, :], "
+    "float64[:], boolean[:], float64[:, :], "
+    "float64[:], float64[:], float64[:], float64[:], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def clik_step(  # noqa: PLR0917 (compiled calls are positional)
+    jac: np.ndarray,
+    joint_jac: np.ndarray,
+    p: np.ndarray,
+    rot: np.ndarray,
+    p_d: np.ndarray,
+    rot_d: np.ndarray,
+    v_d: np.ndarray,
+    w_d: np.ndarray,
+    gains: np.ndarray,
+    limit: np.ndarray,
+    d: np.ndarray,
+    d_o: np.ndarray,
+    x: np.ndarray,
+    t: np.ndarray,
+    seg_p0: np.ndarray,
+    seg_dl: np.ndarray,
+    link: np.ndarray,
+    q0: np.ndarray,
+    d2: np.ndarray,
+    speed: np.ndarray,
+    explicit: np.ndarray,
+    explicit_normal: np.ndarray,
+    params: np.ndarray,
+    qd: np.ndarray,
+    qd_nominal: np.ndarray,
+    e: np.ndarray,
+    diag: np.ndarray,
+) -> int:
+    """``controller.strategies.clik_repulsive.ClikRepulsive.step`` in one pass.
+
+    For a :class:`~controller.geometry.DistanceScene` (pairs obstacle-major,
+    ``m`` links), with the TCP Jacobian ``jac`` (6, n) and pinocchio's
+    world-frame joint Jacobian ``joint_jac`` (6, n): the task error (eq. 8),
+    ``qd_clik`` (eq. 2), the critical pair (least ``d - r(v)``), ``a_v``,
+    the critical point's ``J_0p`` (eq. 3, from ``joint_jac``), the mode's
+    ``J_M`` and the push-gain damped repulsion (``repulsion_solve``), and
+    the saturations. Only the undamped case is done here (``sigma_min >=
+    epsilon`` for ``J`` and ``J_M``, ``lambda_max > 0``): otherwise it
+    returns 0 and the caller runs the numpy form, which finds the damping
+    itself. ``explicit`` may be empty (no box pairs).
+
+    ``params``: ``epsilon, lambda_max, r_inf, r_sup, v_inf, v_sup, d_full,
+    v_rep, push_epsilon, push_damping, use_surface_distance, mode_rows``
+    (the mode's rows of ``jac`` below the push rows: 0 in I, 2 in II, 3 in
+    III). Writes ``qd``, ``qd_nominal`` (n), ``e`` (6) and ``diag``: ``d_min,
+    a_v, r, saturation, nominal saturation, critical pair index`` (-1: none).
+    Returns 1 when done.
+    """
+    n = jac.shape[1]
+    epsilon, lambda_max = params[0], params[1]
+    r_inf, r_sup, v_inf, v_sup = params[2], params[3], params[4], params[5]
+    d_full, v_rep, push_epsilon = params[6], params[7], params[8]
+    push_damping = params[9] != 0.0
+    surface = params[10] != 0.0
+    extra = int(params[11])
+    if lambda_max <= 0.0:
+        return 0
+    # e = [P_d - P; 1/2 vee(R_d R^T - R R_d^T)] (eq. 8), b = x_dot + K e.
+    m_rot = np.empty((3, 3))  # R_d R^T
+    for i in range(3):
+        for j in range(3):
+            m_rot[i, j] = (
+                rot_d[i, 0] * rot[j, 0]
+                + rot_d[i, 1] * rot[j, 1]
+                + rot_d[i, 2] * rot[j, 2]
+            )
+    for i in range(3):
+        e[i] = p_d[i] - p[i]
+    e[3] = 0.5 * (m_rot[2, 1] - m_rot[1, 2])
+    e[4] = 0.5 * (m_rot[0, 2] - m_rot[2, 0])
+    e[5] = 0.5 * (m_rot[1, 0] - m_rot[0, 1])
+    b = np.empty(6)
+    for i in range(3):
+        b[i] = v_d[i] + gains[i] * e[i]
+        b[3 + i] = w_d[i] + gains[3 + i] * e[3 + i]
+    gram = np.empty((6, 6))
+    y = np.empty(6)
+    if not _undamped_solve(jac, 6, epsilon, gram, b, y):
+        return 0
+    qd_clik = np.empty(n)
+    for c in range(n):
+        acc = 0.0
+        for i in range(6):
+            acc += jac[i, c] * y[i]
+        qd_clik[c] = acc
+    ratio = 0.0
+    for c in range(n):
+        ratio = max(ratio, abs(qd_clik[c]) / limit[c])
+    scale = 1.0 if ratio <= 1.0 else 1.0 / ratio
+    for c in range(n):
+        qd_nominal[c] = qd_clik[c] * scale
+        qd[c] = qd_nominal[c]
+    diag[0] = math.inf
+    diag[1] = 0.0
+    diag[2] = math.nan
+    diag[3] = scale
+    diag[4] = scale
+    diag[5] = -1.0
+    pairs = d.shape[0]
+    if pairs == 0:
+        return 1
+    # The critical pair: argmin(d - r(v)) (the first, as numpy's argmin).
+    m = seg_p0.shape[0]
+    slope = (r_sup - r_inf) / (v_sup - v_inf)
+    best = math.inf
+    index = 0
+    r_best = r_inf
+    d_min = math.inf
+    for i in range(pairs):
+        j = i // m
+        v = min(max(speed[j], v_inf), v_sup)
+        radius = r_inf + slope * (v - v_inf)
+        d_min = min(d_min, d[i])
+        depth = (d[i] if surface else d_o[i]) - radius
+        if depth < best:
+            best, index, r_best = depth, i, radius
+    d_c = d[index] if surface else d_o[index]
+    if d_c >= r_best:
+        a_v = 0.0
+    elif d_c <= d_full:
+        a_v = 1.0
+    else:
+        a_v = 0.5 * (1.0 + math.cos(math.pi * (d_c - d_full) / (r_best - d_full)))
+    diag[0] = d_min
+    diag[2] = r_best
+    diag[5] = index
+    if a_v == 0.0:
+        return 1
+    diag[1] = a_v
+    # The critical point P_r on its link axis and the push direction.
+    j, k = index // m, index % m
+    s = x[index]
+    px = seg_p0[k, 0] + s * seg_dl[k, 0]
+    py = seg_p0[k, 1] + s * seg_dl[k, 1]
+    pz = seg_p0[k, 2] + s * seg_dl[k, 2]
+    if explicit.shape[0] > 0 and explicit[index]:
+        nx, ny, nz = (
+            explicit_normal[index, 0],
+            explicit_normal[index, 1],
+            explicit_normal[index, 2],
+        )
+    else:
+        tt = t[index]
+        dx = px - (q0[j, 0] + tt * d2[j, 0])
+        dy = py - (q0[j, 1] + tt * d2[j, 1])
+        dz = pz - (q0[j, 2] + tt * d2[j, 2])
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if length >= _TINY_DISTANCE:
+            nx, ny, nz = dx / length, dy / length, dz / length
+        else:
+            nx, ny, nz = _perpendicular(seg_dl[k, 0], seg_dl[k, 1], seg_dl[k, 2])
+    # J_M = [J_0p; mode rows of J]; J_0p column c = J_v + omega x P_r (c < link).
+    rows = 3 + extra
+    j_m = np.zeros((rows, n))
+    for c in range(min(link[k], n)):
+        wx, wy, wz = joint_jac[3, c], joint_jac[4, c], joint_jac[5, c]
+        j_m[0, c] = joint_jac[0, c] + wy * pz - wz * py
+        j_m[1, c] = joint_jac[1, c] + wz * px - wx * pz
+        j_m[2, c] = joint_jac[2, c] + wx * py - wy * px
+    for row in range(extra):
+        for c in range(n):
+            j_m[3 + row, c] = jac[3 + row, c]
+    n_tilde = np.zeros(rows)
+    n_tilde[0], n_tilde[1], n_tilde[2] = nx, ny, nz
+    y_m = np.empty(rows)
+    if not _undamped_solve(j_m, rows, epsilon, gram, n_tilde, y_m):
+        return 0
+    gain2 = 0.0
+    for i in range(rows):
+        gain2 += n_tilde[i] * y_m[i]
+    alpha = 1.0 / math.sqrt(gain2) if gain2 > 0.0 else math.inf
+    if push_damping and alpha < push_epsilon:
+        # Only the push rows get lambda_a (repulsion_solve); lambda_p = 0 here.
+        lam_a2 = (push_epsilon - alpha) * (push_epsilon + alpha)
+        _gram(j_m, rows, n, 0.0, gram)
+        for i in range(3):
+            gram[i, i] += lam_a2
+        if not _cholesky(gram, rows):
+            return 0
+        _cholesky_solve(gram, rows, n_tilde, y_m)
+    push = a_v * v_rep
+    ratio = 0.0
+    for c in range(n):
+        acc = 0.0
+        for row in range(rows):
+            acc += j_m[row, c] * y_m[row]
+        qd[c] = qd_clik[c] + push * acc
+        ratio = max(ratio, abs(qd[c]) / limit[c])
+    scale = 1.0 if ratio <= 1.0 else 1.0 / ratio
+    for c in range(n):
+        qd[c] *= scale
+    diag[3] = scale
+    return 1
 
 
 _OUT = "float64[:], float64[:, :], float64[:], intp[:], intp[:], boolean[:]"

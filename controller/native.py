@@ -42,12 +42,15 @@ __all__ = [
     "REASON",
     "Kernels",
     "box_qp",
+    "clik_step",
     "digest_path",
+    "gram_solve",
     "layer_filter",
     "layer_problem",
     "load",
     "native_path",
     "obstacle_rows",
+    "segment_pairs",
     "self_pairs",
     "source_digest",
 ]
@@ -57,6 +60,9 @@ DIRECTORY: Final = Path(__file__).resolve().parent
 MODULE: Final = "_kernels_native"
 """The extension module's name (``controller/_kernels_native.<abi>.so``)."""
 EXPORTS: Final = (
+    "segment_pairs",
+    "gram_solve",
+    "clik_step",
     "obstacle_rows",
     "self_pairs",
     "layer_problem",
@@ -104,6 +110,9 @@ class Kernels:
     backend: Backend
     reason: str
     """Why ``jit`` (empty for ``native``)."""
+    segment_pairs: Callable[..., None]
+    gram_solve: Callable[..., int]
+    clik_step: Callable[..., int]
     obstacle_rows: Callable[..., int]
     self_pairs: Callable[..., tuple[int, float]]
     layer_problem: Callable[..., int]
@@ -167,6 +176,9 @@ BACKEND: Final = _LOADED.backend
 """``native`` (the ahead-of-time build) or ``jit`` (numba at run time)."""
 REASON: Final = _LOADED.reason
 """Why the kernels are numba's JIT ones (empty when native)."""
+segment_pairs: Final = _LOADED.segment_pairs
+gram_solve: Final = _LOADED.gram_solve
+clik_step: Final = _LOADED.clik_step
 obstacle_rows: Final = _LOADED.obstacle_rows
 self_pairs: Final = _LOADED.self_pairs
 layer_problem: Final = _LOADED.layer_problem

@@ -60,6 +60,7 @@ from controller.arrays import Matrix, Vector
 from controller.command_guard import CommandGuard, GuardVerdict
 from controller.loop import ControlStep
 from controller.safety import (
+    PairRows,
     SafetyLayer,
     SafetyResult,
     layer_rows,
@@ -525,6 +526,21 @@ def tcp_capped(qd: Vector, jacobian: Matrix, cap: float) -> Vector:
     return scaled
 
 
+class _Pending(NamedTuple):
+    """What :meth:`CyclePolicy.account` needs of the cycle just decided."""
+
+    q: npt.ArrayLike
+    reference: TaskReference
+    dt: float
+    stale: bool
+    result: StepResult
+    desired: Vector
+    command: Vector
+    previous: Vector
+    rows: PairRows | None
+    safe: SafetyResult | None
+
+
 def _critical(result: StepResult) -> str:
     """The obstacle the strategy judged critical, in words (for an event)."""
     nearest = result.critical_obstacle
@@ -576,6 +592,7 @@ class CyclePolicy:
         self.stale_cycles = 0
         self.stale_episodes = 0
         self._was_stale = False
+        self._pending: _Pending | None = None
         self.blocked = BlockedMonitor(self.params)
         self.arrival = ArrivalMonitor(self.params)
         self.chatter = ChatterMeter(
@@ -642,7 +659,7 @@ class CyclePolicy:
         reference: TaskReference,
         dt: float,
     ) -> CycleDecision:
-        """Decide one cycle's command.
+        """One cycle: :meth:`decide` its command, then :meth:`account` for it.
 
         Args:
             q: Measured joint positions [rad], shape (n,).
@@ -656,8 +673,33 @@ class CyclePolicy:
         Returns:
             The decision (command, kind, diagnostics, events to log).
         """
+        decision = self.decide(
+            q, qd_measured, obstacles, age_s=age_s, reference=reference, dt=dt
+        )
+        return self.account(decision)
+
+    def decide(
+        self,
+        q: npt.ArrayLike,
+        qd_measured: npt.ArrayLike,
+        obstacles: Sequence[Obstacle],
+        *,
+        age_s: float | None,
+        reference: TaskReference,
+        dt: float,
+    ) -> CycleDecision:
+        """The command of one cycle: rules 1-3 and 5 (module docstring).
+
+        The networked loop sends it at once and calls :meth:`account` after:
+        the blocked, stalled and chatter bookkeeping (rule 4) needs nothing
+        the robot waits for. What it decides (holding a blocked task) acts
+        from the next cycle on, as it did when it ran before the command.
+        ``blocked`` and ``events`` of the result are completed by
+        :meth:`account`. Arguments as :meth:`cycle`.
+        """
         p = self.params
         events: list[str] = []
+        self._pending = None
         stale = age_s is None or age_s > p.stale_after_s
         if stale:
             self.stale_cycles += 1
@@ -700,6 +742,8 @@ class CyclePolicy:
             assert kin is not None  # compute() just set it
             desired = tcp_capped(desired, kin.J, p.tcp_speed_cap)
         safe: SafetyResult | None = None
+        previous = self.guard.previous
+        rows: PairRows | None = None
         # A non-finite command goes straight to the guard, which refuses it
         # (STOP): the layer has nothing to filter.
         if layer is not None and np.all(np.isfinite(desired)):
@@ -717,21 +761,60 @@ class CyclePolicy:
             )
             if own is not None:
                 self._measured_self(d_self, d_i)
-            previous = self.guard.previous
             hold = stale or self.blocked.blocked
             safe = layer.filter(q, self._zero if hold else desired, previous, rows)
             command = safe.qd
+        else:
+            command = desired
+        sent, verdict = self.guard(command)
+        kind = CommandKind.SPEEDJ
+        if verdict is GuardVerdict.BLOCKED:
+            count = self.guard.blocked
+            events.append(f"non-finite command ({count} so far): sending STOP instead")
+            kind = CommandKind.STOP
+            self.guard.reset(qd_measured)
+        qd_out = sent.copy()
+        self._pending = _Pending(
+            q, reference, dt, stale, result, desired, command, previous, rows, safe
+        )
+        return CycleDecision(
+            qd_out, kind, stale, self.blocked.blocked, result.d_min, result.a_v,
+            result, safe, tuple(events),
+        )  # fmt: skip
+
+    def account(self, decision: CycleDecision) -> CycleDecision:
+        """Rule 4 for the cycle :meth:`decide` just returned, and the chatter.
+
+        Returns:
+            ``decision`` with ``blocked`` as it now stands and the events of
+            both halves.
+        """
+        pending = self._pending
+        self._pending = None
+        if pending is None:
+            return decision
+        p = self.params
+        layer = self.safety
+        result = pending.result
+        reference = pending.reference
+        command, desired, safe, dt = (
+            pending.command,
+            pending.desired,
+            pending.safe,
+            pending.dt,
+        )
+        events: list[str] = []
+        if not pending.stale:
+            kin = self.step.last_kinematics
+            assert kin is not None  # decide() computed the cycle
+            p_tcp, jac = kin.p, kin.J
             # Blocked: would the strategy's own command make progress now?
-            if self.blocked.blocked and not stale:
-                judged = layer.filter(q, desired, previous, rows).qd
+            if layer is not None and pending.rows is not None and self.blocked.blocked:
+                judged = layer.filter(
+                    pending.q, desired, pending.previous, pending.rows, probe=True
+                ).qd
             else:
                 judged = command
-        else:
-            command = judged = desired
-        if not stale:
-            kin = self.step.last_kinematics
-            assert kin is not None  # compute() just set it
-            p_tcp, jac = kin.p, kin.J
             r_command = BlockedMonitor.progress(jac, command, reference, p_tcp)
             # Stuck, for a reason that may last: no progress while the
             # nearest obstacle stands (nearly) still, or while the layer takes
@@ -788,16 +871,7 @@ class CyclePolicy:
             elif change == "released":
                 total = self.blocked.blocked_s
                 events.append(f"task free again after {total:.1f} s blocked in all")
-        sent, verdict = self.guard(command)
-        kind = CommandKind.SPEEDJ
-        if verdict is GuardVerdict.BLOCKED:
-            count = self.guard.blocked
-            events.append(f"non-finite command ({count} so far): sending STOP instead")
-            kind = CommandKind.STOP
-            self.guard.reset(qd_measured)
-        qd_out = sent.copy()
-        self.chatter.update(dt, qd_out, result.d_min)
-        return CycleDecision(
-            qd_out, kind, stale, self.blocked.blocked, result.d_min, result.a_v,
-            result, safe, tuple(events),
-        )  # fmt: skip
+        self.chatter.update(dt, decision.qd, result.d_min)
+        return decision._replace(
+            blocked=self.blocked.blocked, events=decision.events + tuple(events)
+        )

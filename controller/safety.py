@@ -655,6 +655,8 @@ class SafetyLayer:
         qd_desired: npt.ArrayLike,
         qd_previous: npt.ArrayLike,
         rows: PairRows,
+        *,
+        probe: bool = False,
     ) -> SafetyResult:
         """The command closest to ``qd_desired`` that keeps every constraint.
 
@@ -667,6 +669,9 @@ class SafetyLayer:
                 :func:`rows_from_self` with :attr:`d_influence`,
                 :func:`stack`); rows at or beyond ``d_influence`` only set
                 the cap.
+            probe: A what-if call (the blocked test asks whether the
+                strategy's own command would get through): nothing is
+                counted and the infeasible episode goes on untouched.
 
         Returns:
             The command and what the layer did.
@@ -674,6 +679,12 @@ class SafetyLayer:
         Raises:
             ValueError: On a shape mismatch or a non-finite input.
         """
+        if probe:
+            saved = self._counts()
+            try:
+                return self.filter(q, qd_desired, qd_previous, rows)
+            finally:
+                self._restore(saved)
         self.cycles += 1
         q_now = np.asarray(q, dtype=np.float64)
         desired = np.asarray(qd_desired, dtype=np.float64)
@@ -723,6 +734,22 @@ class SafetyLayer:
             self.slack_max = max(self.slack_max, slack_max)
         self._was_infeasible = infeasible
         return SafetyResult(qd, True, infeasible, slack_max, active, cap, d_min)
+
+    def _counts(self) -> tuple[int, int, int, int, int, int, float, bool]:
+        return (
+            self.cycles, self.capped_cycles, self.modified_cycles,
+            self.solver_fallbacks, self.infeasible_cycles, self.infeasible_episodes,
+            self.slack_max, self._was_infeasible,
+        )  # fmt: skip
+
+    def _restore(
+        self, counts: tuple[int, int, int, int, int, int, float, bool]
+    ) -> None:
+        (
+            self.cycles, self.capped_cycles, self.modified_cycles,
+            self.solver_fallbacks, self.infeasible_cycles, self.infeasible_episodes,
+            self.slack_max, self._was_infeasible,
+        ) = counts  # fmt: skip
 
     def _filter_quadprog(
         self, q: Vector, desired: Vector, previous: Vector, rows: PairRows, cap: float

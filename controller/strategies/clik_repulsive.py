@@ -131,6 +131,7 @@ from typing import Any, ClassVar, Final
 
 import numpy as np
 
+from controller import native
 from controller.arrays import Matrix, Vector
 from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
@@ -155,6 +156,18 @@ TABLE: Final = "controller.strategy.clik_repulsive"
 _SECOND_ROW: Final = 5
 """End (exclusive) of rows ``J_r4, J_r5`` in the stacked ``J`` (eq. 10)."""
 _POINT_ROWS: Final = 3
+_MODE_ROWS: Final = {
+    Mode.SIX_DOF: 0.0,
+    Mode.SCHOENFLIES: 2.0,
+    Mode.FIXED_ORIENTATION: 3.0,
+}
+"""Rows of ``J`` the mode adds below ``J_0p`` in ``J_M`` (eqs. 7, 10, 12)."""
+_DIAGNOSTICS: Final = 6
+"""Length of ``kernels.clik_step``'s ``diag``."""
+_NO_PAIRS: Final = np.zeros(0)
+_NO_POINTS: Final = np.zeros((0, 3))
+_NO_LINKS: Final = np.zeros(0, dtype=np.intp)
+_NO_MASK: Final = np.zeros(0, dtype=np.bool_)
 """Rows of a point Jacobian ``J_0p``: the scalar fast path of :func:`dls_solve`."""
 _TWO_THIRDS_PI: Final = 2.0 * math.pi / 3.0
 _NEAR_THRESHOLD: Final = 4.0
@@ -313,6 +326,12 @@ def _gram_solve(
     rows, cols = a.shape
     if rows == _POINT_ROWS and cols >= _POINT_ROWS:
         return _gram_solve3(a, b, epsilon, lambda_max)
+    if rows <= cols:
+        # Undamped (sigma_min >= epsilon, the common case): two compiled
+        # Cholesky factorisations decide and solve (kernels.gram_solve).
+        y = np.empty(rows)
+        if native.gram_solve(a, b, epsilon, np.empty((rows, rows)), y):
+            return y, 0.0
     return _gram_solve_lapack(a, b, epsilon, lambda_max)
 
 
@@ -589,6 +608,13 @@ class ClikRepulsive:
         self.params = params if params is not None else ClikRepulsiveParams()
         p = self.params
         self._k = np.array([p.k_ep] * 3 + [p.k_er] * 3)
+        self._scalars = np.array(
+            [
+                p.epsilon, p.lambda_max, p.r_inf, p.r_sup, p.v_inf, p.v_sup,
+                p.d_full, p.v_rep, p.push_epsilon, float(p.push_damping),
+                float(p.use_surface_distance), _MODE_ROWS[p.mode],
+            ]
+        )  # fmt: skip
         self._limit_model: RobotModel | None = None
         self._limit = np.zeros(0)
 
@@ -621,6 +647,12 @@ class ClikRepulsive:
         del dt
         p = self.params
         limit = self.joint_speed_limit(kin.model)
+        if isinstance(scene, DistanceScene) or not scene:
+            # Any empty sequence too: no obstacle gives the same bits as
+            # obstacles out of range (the conformance tests hold that).
+            fast = self._compiled_step(kin, task, scene, limit)
+            if fast is not None:
+                return fast
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         x_dot = np.concatenate([task.v_d, task.w_d])
         qd_clik, lam = dls_solve(kin.J, x_dot + self._k * e, p.epsilon, p.lambda_max)
@@ -665,6 +697,67 @@ class ClikRepulsive:
             r=r,
             damping=lam,
             saturation=scale,
+            e=e,
+        )
+
+    def _compiled_step(
+        self,
+        kin: KinematicState,
+        task: TaskReference,
+        scene: DistanceScene | Sequence[DistancePair],
+        limit: Vector,
+    ) -> StepResult | None:
+        """:meth:`step` in one compiled pass (``kernels.clik_step``), or None.
+
+        None where eq. 2 or the repulsion needs damping (``sigma_min <
+        epsilon``), ``lambda_max = 0``, or the scene is stale: :meth:`step`'s
+        numpy form then decides, as it always did.
+        """
+        model = kin.model
+        if isinstance(scene, DistanceScene) and (
+            scene.generation != model.generation or scene.model is not model
+        ):
+            return None
+        n = model.n
+        qd = np.empty(n)
+        qd_nominal = np.empty(n)
+        e = np.empty(6)
+        diag = np.empty(_DIAGNOSTICS)
+        if isinstance(scene, DistanceScene) and len(scene):
+            seg = scene.segments
+            explicit, normals = scene.explicit_normals()
+            status = native.clik_step(
+                kin.J, model.data.J, kin.p, kin.R, task.p_d, task.R_d, task.v_d,
+                task.w_d, self._k, limit, scene.d, scene.d_o, scene.x, scene.t,
+                seg.p0, seg.d_l, seg.link, scene.reference_points,
+                scene.reference_axes, scene.obstacle_speed, explicit, normals,
+                self._scalars, qd, qd_nominal, e, diag,
+            )  # fmt: skip
+        else:
+            status = native.clik_step(
+                kin.J, model.data.J, kin.p, kin.R, task.p_d, task.R_d, task.v_d,
+                task.w_d, self._k, limit, _NO_PAIRS, _NO_PAIRS, _NO_PAIRS,
+                _NO_PAIRS, _NO_POINTS, _NO_POINTS, _NO_LINKS, _NO_POINTS,
+                _NO_POINTS, _NO_PAIRS, _NO_MASK, _NO_POINTS, self._scalars, qd,
+                qd_nominal, e, diag,
+            )  # fmt: skip
+        if not status:
+            return None
+        d_min, a_v, r, scale, nominal_scale, index = diag.tolist()
+        if index < 0:
+            return StepResult(
+                qd=qd_nominal, qd_nominal=qd_nominal, saturation=nominal_scale, e=e
+            )
+        capsule, obstacle = _pair_names(scene, int(index))
+        return StepResult(
+            qd=qd if a_v > 0.0 else qd_nominal,
+            qd_nominal=qd_nominal,
+            d_min=d_min,
+            critical_capsule=capsule,
+            critical_obstacle=obstacle,
+            a_v=a_v,
+            r=r,
+            saturation=scale if a_v > 0.0 else nominal_scale,
             e=e,
         )
 

@@ -1,7 +1,8 @@
 """swerve's entry of the peer benchmark (run in the project's environment).
 
-One :meth:`controller.policy.CyclePolicy.cycle` per step, as the networked
-controller runs it: kinematics, every capsule-obstacle distance, the strategy
+One :meth:`controller.policy.CyclePolicy.decide` per step, as the networked
+controller runs it before each send: kinematics, every capsule-obstacle
+distance, the strategy
 (``clik_repulsive`` mode I unless ``--strategy``), the safety layer (obstacle
 rows with the obstacles' velocities, self rows, joint-limit dampers, the
 separation-dependent speed cap, the QP when the command must change) and the
@@ -10,8 +11,10 @@ and the sphere's velocity in its obstacle message. Self pairs: the 11 the
 controller selects for the UR5e (``default``) or every pair that is neither on
 one link nor on adjacent links nor invariant (``all``: 14), or none.
 
-Timed per step: the cycle. Not timed: building the task reference and the
-obstacle messages (what the loop receives), the integration.
+Timed per step: ``decide``. Not timed: building the task reference and the
+obstacle messages (what the loop receives), the integration, and
+``CyclePolicy.account`` (the blocked, stalled and chatter bookkeeping the
+controller runs after the send: diagnostics).
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ from controller.geometry import SceneBuilder
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.native import BACKEND
-from controller.policy import CyclePolicy
+from controller.policy import CycleDecision, CyclePolicy
 from controller.safety import SafetyLayer, SafetyParams
 from controller.self_collision import SelectionSettings, SelfCollision
 from controller.strategies import build_strategy
@@ -100,7 +103,13 @@ def main() -> int:
     scenes: list[tuple[Obstacle, ...]] = []
     measured = np.zeros(ROBOT.dof)
 
+    decided: list[CycleDecision] = []
+
     def prepare(t: float, q: np.ndarray) -> None:
+        # The last cycle's bookkeeping (blocked, stalled, chatter), which the
+        # controller runs after the command is sent: diagnostics, not timed.
+        if decided:
+            policy.account(decided.pop())
         p, v = scenario.target(t)
         centre, velocity = scenario.sphere(t)
         references[:] = [TaskReference(p, scenario.R0, v, no_rotation)]
@@ -119,7 +128,7 @@ def main() -> int:
 
     def step(q: np.ndarray) -> np.ndarray:
         nonlocal measured
-        decision = policy.cycle(
+        decision = policy.decide(
             q,
             measured,
             scenes[0],
@@ -127,6 +136,7 @@ def main() -> int:
             reference=references[0],
             dt=DT,
         )
+        decided.append(decision)
         measured = decision.qd
         return decision.qd
 

@@ -13,6 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
+from controller import native
 from controller.geometry import compute_pairs, compute_scene
 from controller.loop import ControlStep
 from controller.model import RobotModel
@@ -31,7 +32,7 @@ from controller.strategies.clik_repulsive import (
     task_error,
 )
 from protocol.process.config import ConfigError
-from protocol.world.robots import UR5E
+from protocol.world.robots import UR5E, get_description
 from protocol.world.scenario_file import load_scenario
 from tests.support.references import task_reference
 from tests.unit.controller.controller_cases import (
@@ -47,6 +48,7 @@ from tests.unit.controller.controller_cases import (
     sphere,
     straight_line,
 )
+from tests.unit.controller.test_kernels import _obstacles, _random_q
 
 MODEL = RobotModel.from_description(UR5E)
 PARAMS = ClikRepulsiveParams()
@@ -263,7 +265,9 @@ def test_repulsion_term_matches_the_svd_reference_and_its_bound(
         n_tilde = np.zeros(rows)
         n_tilde[:3] = normal
         paper, lam_p = dls_solve(a, speed * n_tilde, 1e-3, 1e-3)
-        np.testing.assert_allclose(qd, paper, rtol=1e-12, atol=1e-12 * speed / alpha)
+        # (+ the least subnormal: at speed 0 both are zeros of either sign)
+        atol = 1e-12 * speed / alpha + 5e-324
+        np.testing.assert_allclose(qd, paper, rtol=1e-12, atol=atol)
         assert lam == lam_p
 
 
@@ -693,3 +697,61 @@ def test_the_paper_cases_never_engage_the_push_damping(name: str) -> None:
     ]
     assert runs[0].a_v.max() > 0.5  # the avoidance did act
     np.testing.assert_array_equal(runs[0].qd, runs[1].qd)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.sampled_from(["ur5e", "iiwa7"]),
+    st.sampled_from(list(Mode)),
+    st.integers(0, 2**32 - 1),
+    st.integers(0, 6),
+    st.booleans(),
+)
+def test_the_compiled_step_is_the_numpy_step(
+    robot: str, mode: Mode, seed: int, count: int, surface: bool
+) -> None:
+    # kernels.clik_step runs the whole step in one pass where no damping is
+    # needed; the numpy form (forced by a kernel that declines) must give
+    # the same command and diagnostics, on spheres, capsules and boxes, in
+    # every mode. Where the kernel declines, both are the numpy form.
+    rng = np.random.default_rng(seed)
+    model = RobotModel.from_description(get_description(robot))
+    model.update(_random_q(robot, rng))
+    scene = compute_scene(model, _obstacles(model, rng, count))
+    kin = KinematicState.from_model(model)
+    reference = task_reference(
+        kin.p + rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.2, kin.R
+    )
+    params = ClikRepulsiveParams(mode=mode, use_surface_distance=surface)
+    compiled = ClikRepulsive(params).step(kin, reference, scene, DT)
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(native, "clik_step", lambda *args: 0)
+        numpy_form = ClikRepulsive(params).step(kin, reference, scene, DT)
+    np.testing.assert_allclose(compiled.qd, numpy_form.qd, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(
+        compiled.qd_nominal, numpy_form.qd_nominal, rtol=1e-9, atol=1e-9
+    )
+    assert compiled.e is not None
+    assert numpy_form.e is not None
+    np.testing.assert_allclose(compiled.e, numpy_form.e, rtol=0, atol=1e-12)
+    assert compiled.critical_capsule == numpy_form.critical_capsule
+    assert compiled.critical_obstacle == numpy_form.critical_obstacle
+    assert compiled.d_min == numpy_form.d_min
+    for name in ("a_v", "r", "saturation", "damping"):
+        assert getattr(compiled, name) == pytest.approx(
+            getattr(numpy_form, name), rel=1e-9, abs=1e-12, nan_ok=True
+        ), name
+
+
+def test_the_compiled_step_declines_where_eq_2_needs_damping() -> None:
+    # At the UR5e's wrist singularity (q5 = 0) sigma_min(J) < epsilon: the
+    # kernel hands the step back, and the numpy form damps it.
+    model = RobotModel.from_description(UR5E)
+    model.update(np.array([0.0, -1.57, 1.57, -1.57, 0.0, 0.0]))
+    kin = KinematicState.from_model(model)
+    scene = compute_scene(model, [])
+    reference = task_reference(kin.p + 0.01, np.zeros(3), kin.R)
+    strategy = ClikRepulsive()
+    limit = strategy.joint_speed_limit(model)
+    assert strategy._compiled_step(kin, reference, scene, limit) is None
+    assert strategy.step(kin, reference, scene, DT).damping > 0.0

@@ -110,3 +110,42 @@ def test_any_sequence_respects_speed_and_acceleration_limits(
         assert np.all(np.abs(out) <= QD_MAX * (1 + 1e-12))
         assert np.all(np.abs(out - previous) <= DQD_MAX * (1 + 1e-9))
         previous = out.copy()
+
+
+def _reference_guard(
+    qd: np.ndarray, previous: np.ndarray, qd_max: np.ndarray, dqd_max: np.ndarray
+) -> np.ndarray:
+    """The guard's rules 2 and 3 in array form (module docstring)."""
+    cmd = qd
+    speed_ratio = float(np.max(np.abs(cmd) / qd_max))
+    if speed_ratio > 1.0:
+        cmd = cmd / speed_ratio
+    change = cmd - previous
+    accel_ratio = float(np.max(np.abs(change) / dqd_max))
+    if accel_ratio > 1.0:
+        cmd = previous + change / accel_ratio
+    return cmd
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(1, 7),
+    st.integers(0, 2**32 - 1),
+    st.floats(0.0, 3.0),
+)
+def test_the_scalar_guard_is_the_array_form_to_the_bit(
+    n: int, seed: int, spread: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    qd_max = rng.uniform(0.5, 3.2, n)
+    qdd_max = rng.uniform(1.0, 40.0, n)
+    guard = CommandGuard(qd_max.tolist(), qdd_max.tolist(), 0.002)
+    previous = np.zeros(n)
+    for _ in range(20):
+        qd = rng.normal(size=n) * spread * qd_max
+        want = _reference_guard(qd, previous, guard.qd_max, guard.dqd_max)
+        got, verdict = guard(qd)
+        np.testing.assert_array_equal(got, want)
+        assert verdict is not GuardVerdict.BLOCKED
+        previous = want.copy()
+        np.testing.assert_array_equal(guard.previous, previous)

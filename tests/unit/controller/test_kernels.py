@@ -18,8 +18,13 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from controller import kernel_codes, kernels
-from controller.geometry import DistanceScene, compute_scene
-from controller.model import RobotModel
+from controller.geometry import (
+    DistanceScene,
+    _capsule_pairs,
+    _sphere_pairs,
+    compute_scene,
+)
+from controller.model import CapsuleSegments, RobotModel
 from controller.safety import (
     PairRows,
     SafetyLayer,
@@ -29,6 +34,7 @@ from controller.safety import (
     rows_from_self,
 )
 from controller.self_collision import SelfCollision, distance_gradient_rows
+from controller.strategies.clik_repulsive import _gram_solve_lapack
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import get_description
 from tests.unit.controller.controller_cases import Array
@@ -387,3 +393,110 @@ def test_the_quadprog_fallback_gives_the_compiled_filters_command(
     assert infeasible == result.infeasible
     np.testing.assert_allclose(qd, result.qd, rtol=0, atol=1e-7)
     assert abs(slack_max - result.slack_max) <= 1e-7
+
+
+def _segment_case(
+    rng: np.random.Generator, links: int, axes: int, points: int
+) -> tuple[np.ndarray, ...]:
+    """Random link segments, obstacle axes and zero-length axes (spheres), mixed."""
+    p0 = rng.uniform(-0.5, 0.5, (links, 3))
+    d_l = rng.normal(size=(links, 3)) * rng.uniform(0.02, 0.5, (links, 1))
+    q0 = rng.uniform(-0.6, 0.6, (axes + points, 3))
+    d2 = rng.normal(size=(axes + points, 3)) * rng.uniform(
+        0.01, 0.8, (axes + points, 1)
+    )
+    d2[axes:] = 0.0
+    if axes >= 2:  # an axis parallel to a link, an axis crossing one
+        d2[0] = d_l[0] * 1.3
+        q0[1] = p0[0] + 0.5 * d_l[0] - 0.2 * d2[1]
+    return p0, d_l, q0, d2
+
+
+@EXAMPLES
+@given(
+    st.integers(0, 2**32 - 1), st.integers(1, 9), st.integers(0, 4), st.integers(0, 4)
+)
+def test_segment_pairs_match_the_numpy_forms(
+    seed: int, links: int, axes: int, points: int
+) -> None:
+    # One compiled pass for sphere and capsule obstacles alike: the capsule
+    # rows equal Ericson's vectorised form, the sphere rows the paper's
+    # eqs. 4-6 (geometry._sphere_pairs), to 1e-12.
+    if axes + points == 0:
+        points = 1
+    rng = np.random.default_rng(seed)
+    p0, d_l, q0, d2 = _segment_case(rng, links, axes, points)
+    l2 = np.einsum("ij,ij->i", d_l, d_l)
+    seg = CapsuleSegments.build(
+        np.vstack([p0, p0 + d_l]),
+        l2=l2,
+        inv_l2=1.0 / l2,
+        radius=np.full(links, 0.05),
+        link=np.arange(links, dtype=np.intp),
+    )
+    n = axes + points
+    x, t, d_o = (np.full((n, links), np.nan) for _ in range(3))
+    kernels.segment_pairs(seg.p0, seg.d_l, seg.l2, seg.inv_l2, q0, d2, x, t, d_o)
+    if axes:
+        s_ref, t_ref, d_ref = _capsule_pairs(seg, q0[:axes], d2[:axes])
+        np.testing.assert_allclose(d_o[:axes], d_ref, rtol=0, atol=TOL)
+        # Parallel axes have a segment of closest points: either end of the
+        # rounding may pick another point of it, at the same distance.
+        a_e = l2[None, :] * np.einsum("ij,ij->i", d2[:axes], d2[:axes])[:, None]
+        b = d2[:axes] @ d_l.T
+        unique = a_e - b * b > 1e-9 * a_e
+        np.testing.assert_allclose(x[:axes][unique], s_ref[unique], rtol=0, atol=TOL)
+        np.testing.assert_allclose(t[:axes][unique], t_ref[unique], rtol=0, atol=TOL)
+    if points:
+        centres = q0[axes:]
+        rows = np.column_stack(
+            [centres, np.ones(points), np.einsum("ij,ij->i", centres, centres)]
+        )
+        x_ref, d_ref = _sphere_pairs(seg, rows)
+        np.testing.assert_allclose(x[axes:], x_ref, rtol=0, atol=TOL)
+        np.testing.assert_allclose(d_o[axes:], d_ref, rtol=0, atol=1e-9)
+        assert np.all(t[axes:] == 0.0)
+
+
+@EXAMPLES
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 6),
+    st.integers(0, 3),
+    st.sampled_from([1e-3, 1e-2]),
+)
+def test_gram_solve_is_eq_2_undamped_and_hands_damping_back(
+    seed: int, k: int, extra: int, epsilon: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    n = k + extra
+    a = rng.normal(size=(k, n))
+    b = rng.normal(size=k)
+    y = np.full(k, np.nan)
+    sigma_min = float(np.linalg.svd(a, compute_uv=False).min())
+    solved = kernels.gram_solve(a, b, epsilon, np.empty((k, k)), y)
+    if sigma_min > epsilon * (1 + 1e-9):
+        assert solved == 1
+        y_ref, lam = _gram_solve_lapack(a, b, epsilon, 1e-3)
+        assert lam == 0.0
+        # Both solve J J^T y = b (Cholesky here, LU there): they agree to
+        # rounding times the Gram matrix's condition number.
+        cond = (float(np.linalg.svd(a, compute_uv=False).max()) / sigma_min) ** 2
+        scale = float(np.abs(y_ref).max())
+        np.testing.assert_allclose(y, y_ref, rtol=0, atol=1e-14 * cond * scale)
+    # A J that loses rank needs the damping: the kernel hands it back.
+    singular = a.copy()
+    singular[-1] = singular[0] if k > 1 else 0.0
+    assert kernels.gram_solve(singular, b, epsilon, np.empty((k, k)), y) == 0
+    # More rows than columns: never undamped here.
+    tall = rng.normal(size=(n + 1, n))
+    assert (
+        kernels.gram_solve(
+            tall,
+            rng.normal(size=n + 1),
+            epsilon,
+            np.empty((n + 1, n + 1)),
+            np.empty(n + 1),
+        )
+        == 0
+    )

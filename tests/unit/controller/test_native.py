@@ -27,6 +27,7 @@ from controller import native, native_build
 from controller.safety import layer_rows
 from tests.unit.controller.test_kernels import (
     ROBOTS,
+    _segment_case,
     _self_collision,
     layer_case,
     layer_commands,
@@ -161,3 +162,25 @@ def test_a_failed_build_warns_and_leaves_the_jit_kernels(
     err = capsys.readouterr().err
     assert "the ahead-of-time build failed (OSError: command 'gcc' failed" in err
     assert "numba's JIT kernels" in err
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 9), st.integers(0, 4))
+def test_both_backends_measure_the_same_scene_and_solve_the_same_gram(
+    seed: int, links: int, axes: int
+) -> None:
+    rng = np.random.default_rng(seed)
+    p0, d_l, q0, d2 = _segment_case(rng, links, axes, 2)
+    l2 = np.einsum("ij,ij->i", d_l, d_l)
+    inv_l2 = 1.0 / l2
+    a = rng.normal(size=(min(links, 6), 6))
+    b = rng.normal(size=a.shape[0])
+    outs = []
+    for backend in (native, JIT):
+        x, t, d_o = (np.full((axes + 2, links), np.nan) for _ in range(3))
+        backend.segment_pairs(p0, d_l, l2, inv_l2, q0, d2, x, t, d_o)
+        y = np.full(a.shape[0], np.nan)
+        solved = backend.gram_solve(a, b, 1e-3, np.empty((a.shape[0],) * 2), y)
+        outs.append((x, t, d_o, solved, y))
+    for got, want in zip(*outs, strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))

@@ -384,12 +384,14 @@ def test_nominal_is_clik_without_obstacles_in_range() -> None:
     reference = task_reference(kin.p + 0.02, [0.05, 0.0, -0.02], kin.R)
     clik = ClikRepulsive().step(kin, reference, [], DT)
     ours = OrthogonalQp().step(kin, reference, [], DT)
-    np.testing.assert_array_equal(ours.qd, clik.qd)
-    # An obstacle just beyond d_min changes nothing either.
+    # The same eq. 2, to rounding: clik_repulsive runs it compiled
+    # (kernels.clik_step), orthogonal_qp through numpy.
+    np.testing.assert_allclose(ours.qd, clik.qd, rtol=1e-12, atol=1e-15)
+    # An obstacle just beyond d_min changes nothing (to the bit).
     far = compute_scene(MODEL, [sphere(kin.p + np.array([0.0, 0.0, -0.3]))])
     assert far.d.min() > OrthogonalQpParams().d_min
     np.testing.assert_array_equal(
-        OrthogonalQp().step(kin, reference, far, DT).qd, clik.qd
+        OrthogonalQp().step(kin, reference, far, DT).qd, ours.qd
     )
 
 

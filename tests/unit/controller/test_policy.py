@@ -291,3 +291,60 @@ def test_dodging_a_passing_sphere_is_not_blocked() -> None:
     model = RobotModel.from_description(UR5E)
     model.update(result.q_end)
     assert np.linalg.norm(model.tcp_position() - p0) < 0.005
+
+
+def _blocked_goal_policy() -> tuple[CyclePolicy, Callable[[float], TaskReference], Any]:
+    """A goal inside a static sphere (as above), as a policy to step by hand."""
+    p0, r0 = home_pose()
+    goal = p0 + np.array([0.0, -0.3, 0.0])
+    ball = (sphere(goal, 0.06, 4),)
+    model = RobotModel.from_description(UR5E)
+    model.update(HOME)
+    policy = CyclePolicy(
+        ControlStep(model, build_strategy("clik_repulsive")), _guard(), _layer()
+    )
+    policy.prepare()
+    policy.reset(np.zeros(6))
+    return policy, straight_line(p0, goal, r0, 2.0), ball
+
+
+def test_decide_then_account_is_the_cycle_and_the_hold_acts_from_the_next() -> None:
+    # The loop sends decide()'s command and runs account() after the send:
+    # the same commands, blocked flags and events as cycle(), cycle by cycle.
+    one, reference_fn, ball = _blocked_goal_policy()
+    two, _, _ = _blocked_goal_policy()
+    q_one, q_two = HOME.copy(), HOME.copy()
+    qd_one, qd_two = np.zeros(6), np.zeros(6)
+    blocked_at = None
+    for k in range(2000):
+        reference = reference_fn(k * DT)
+        a = one.cycle(q_one, qd_one, ball, age_s=0.0, reference=reference, dt=DT)
+        decided = two.decide(q_two, qd_two, ball, age_s=0.0, reference=reference, dt=DT)
+        b = two.account(decided)
+        np.testing.assert_array_equal(a.qd, b.qd)
+        assert (a.blocked, a.events, a.kind) == (b.blocked, b.events, b.kind)
+        # What decide() returns is sent before the bookkeeping: it carries
+        # the blocked state the command was decided under.
+        if b.blocked and blocked_at is None:
+            blocked_at = k
+            assert not decided.blocked
+        q_one, qd_one = q_one + a.qd * DT, a.qd
+        q_two, qd_two = q_two + b.qd * DT, b.qd
+    assert blocked_at is not None, "the task was never blocked"
+    assert one.blocked.episodes == two.blocked.episodes >= 1
+
+
+def test_the_blocked_probe_is_not_counted_as_a_layer_cycle() -> None:
+    # While blocked, the policy asks the layer whether the strategy's own
+    # command would get through: a what-if that must not count as a cycle.
+    policy, reference_fn, ball = _blocked_goal_policy()
+    layer = policy.safety
+    assert layer is not None
+    q, qd = HOME.copy(), np.zeros(6)
+    held = 0
+    for k in range(2000):
+        d = policy.cycle(q, qd, ball, age_s=0.0, reference=reference_fn(k * DT), dt=DT)
+        held += d.blocked
+        q, qd = q + d.qd * DT, d.qd
+    assert held > 100
+    assert layer.cycles == 2000
