@@ -75,6 +75,7 @@ from controller.policy import CommandKind, CyclePolicy, PolicyParams, task_outco
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
 from controller.safety import SafetyLayer
+from controller.slack_gc import SlackCollector
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
 from controller.supervision import Halt, RobotCondition, Supervisor
@@ -182,6 +183,7 @@ class _Run:
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
         self.deadline_misses = 0
+        self.collector = SlackCollector()
         self.cycles = 0
         self.link_losses = 0
         self.reconnect_ms: list[float] = []
@@ -475,20 +477,32 @@ class _Run:
         return state
 
     def _loop(self, state: RobotState, subscriber: ObstacleSubscriber) -> None:
+        self._anchor_task_clock(state, 0.0)
+        model = self.model
+        model.update(np.asarray(state.q, dtype=np.float64))
+        p0 = model.tcp_position()
+        self.start_position = np.array([float(p0[0]), float(p0[1]), float(p0[2])])
+        self.r_start = np.array(model.tcp_rotation(), dtype=np.float64)
+        # The collector runs after each send, not wherever it would strike.
+        with self.collector:
+            self._cycles(state, subscriber)
+        if self.stop.is_set():
+            self.stopped_by = "signal"
+
+    def _cycles(self, state: RobotState, subscriber: ObstacleSubscriber) -> None:
+        """The control cycles from ``state`` until the end or a stop (:meth:`_loop`)."""
         config = self.config
         scenario = self.scenario
         model = self.model
         dt = 1.0 / config.frequency_hz
         stale_ns = int(config.stale_after_s * 1e9)
         resubscribe_ns = int(config.resubscribe_after_s * 1e9)
-        self._anchor_task_clock(state, 0.0)
-        q = np.asarray(state.q, dtype=np.float64)
-        model.update(q)
-        p0 = model.tcp_position()
-        start_position = (float(p0[0]), float(p0[1]), float(p0[2]))
-        r_start = np.array(model.tcp_rotation(), dtype=np.float64)
-        self.start_position = np.array(start_position)
-        self.r_start = r_start
+        start_position = (
+            float(self.start_position[0]),
+            float(self.start_position[1]),
+            float(self.start_position[2]),
+        )
+        r_start = self.r_start
         zero3 = np.zeros(3)
         previous_ns = state.received_ns
         policy = self.policy
@@ -595,6 +609,7 @@ class _Run:
             if config.status_interval_s and time.monotonic() >= next_status:
                 next_status += config.status_interval_s
                 self._status(t)
+            self.collector.collect()
             previous_ns = state.received_ns
             if sent:
                 try:
@@ -607,8 +622,6 @@ class _Run:
             state = self._reconnect(lost, t)
             policy.reset(state.qd)
             previous_ns = state.received_ns
-        if self.stop.is_set():
-            self.stopped_by = "signal"
 
     def _robot_halted(
         self, condition: RobotCondition, state: RobotState, t: float
@@ -915,6 +928,7 @@ class _Run:
             "obstacle_age_us": stats(v["obstacle_age_us"]),
             "reported_latency_us": stats(v["latency_us"]),
             "deadline_misses": self.deadline_misses,
+            "gc": self.collector.summary(),
             "skipped_states": int(np.nansum(v["skipped"])),
             "stale_cycles": self.policy.stale_cycles,
             "stale_episodes": self.policy.stale_episodes,

@@ -241,7 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         summary = app.run(
             config,
-            scheduling=enter_realtime(config.rt_priority, log),
+            scheduling=enter_realtime(config.rt_priority, log, config.cpus),
             gate=_start_gate(args.start_at_ns),
         )
     except (ScenarioError, KeyError) as exc:

@@ -44,7 +44,7 @@ from protocol.process.config import (
     read_text,
     to_table,
 )
-from protocol.process.realtime import MAX_PRIORITY
+from protocol.process.realtime import MAX_PRIORITY, cpus_problem
 from protocol.world.robots import check_tool
 
 __all__ = [
@@ -121,6 +121,9 @@ class ControllerConfig:
             (:mod:`protocol.process.realtime`), zenoh's threads included; 0 is
             the ordinary scheduler. Under the emulator's (the robot) and above
             the feed's.
+        cpus: CPUs to pin the whole process to, zenoh's threads included
+            (:mod:`protocol.process.realtime`); empty: where the kernel
+            places it.
         cell_file: A cell of several arms: a cell name or file
             (:mod:`protocol.world.cell`); with ``arm``, this controller publishes
             its arm's link capsules and avoids the other arms
@@ -206,6 +209,7 @@ class ControllerConfig:
     resubscribe_after_s: float = 2.0
     receive_spin_us: int = 0
     rt_priority: int = 70
+    cpus: tuple[int, ...] = ()
     cell_file: str | None = None
     arm: str | None = None
     arm_listen: tuple[str, ...] = ()
@@ -296,6 +300,8 @@ class ControllerConfig:
             raise ConfigError(f"{TABLE}.receive_spin_us", "must be >= 0")
         if not 0 <= self.rt_priority <= MAX_PRIORITY:
             raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
+        if problem := cpus_problem(self.cpus):
+            raise ConfigError(f"{TABLE}.cpus", problem)
         if (self.cell_file is None) != (self.arm is None):
             raise ConfigError(f"{TABLE}.arm", "cell_file and arm go together")
         if self.arm_publish_every < 1:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from typing import Final
@@ -73,6 +74,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the controller's safety layer (default on); off runs the "
         "strategy's raw method",
     )
+    p.add_argument(
+        "--pin",
+        action="store_true",
+        help="pin the emulator and the controller to one CPU each (the first two "
+        "this process may use); the feed stays where the kernel puts it",
+    )
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
@@ -81,6 +88,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return tuple(x for item in items for x in ("--set", item))
 
     shared = ("--config", args.config) if args.config else ()
+    pinned: dict[str, tuple[str, ...]] = {"emulator": (), "controller": ()}
+    if args.pin:
+        usable = sorted(os.sched_getaffinity(0))
+        if len(usable) < 2:  # noqa: PLR2004 (one CPU each)
+            logging.error("--pin needs two CPUs; this process may use %s", usable)
+            return 2
+        pinned = {
+            "emulator": ("--set", f"cpus={usable[0]}"),
+            "controller": ("--set", f"cpus={usable[1]}"),
+        }
     options = RunOptions(
         scenario=args.scenario,
         mode=args.mode,
@@ -93,10 +110,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             *shared,
             "--safety",
             args.safety,
+            *pinned["controller"],
             *sets(args.controller_set),
             *(x for item in args.strategy_set for x in ("--strategy-set", item)),
         ),
-        emulator_args=shared + sets(args.emulator_set),
+        emulator_args=(*shared, *pinned["emulator"], *sets(args.emulator_set)),
         feed_args=shared + sets(args.feed_set),
         plots=not args.no_plots,
     )

@@ -131,7 +131,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     overrides = {k: v for k, v in flags.items() if v is not None}
     try:
         config = load_config(args.config, overrides, sets=args.set)
-        enter_realtime(config.rt_priority, log)
+        enter_realtime(config.rt_priority, log, config.cpus)
         summary = app.run(config, gate=_start_gate(args.start_at_ns))
     except (ConfigError, ScenarioError) as exc:
         log.error("%s", exc)

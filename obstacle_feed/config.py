@@ -20,7 +20,7 @@ from typing import Any, Final
 from obstacle_feed.errors import ConfigError
 from protocol.process.config import ConfigError as SharedConfigError
 from protocol.process.config import load_config as load_layered
-from protocol.process.realtime import MAX_PRIORITY
+from protocol.process.realtime import MAX_PRIORITY, cpus_problem
 from protocol.wire.keys import DEFAULT_CELL, scene_key
 from protocol.world.scenario import FEED_RATE_MAX_HZ, FEED_RATE_MIN_HZ
 
@@ -70,6 +70,9 @@ class FeedConfig:
             fifty times the loop's deadline, and under ``SCHED_FIFO`` the
             feed's zenoh session once hung on close (docs/configuration.md,
             "Real-time scheduling"). Below the controller's if set.
+        cpus: CPUs to pin the whole process to, zenoh's threads included
+            (:mod:`protocol.process.realtime`); empty: where the kernel
+            places it.
         status_interval_s: Period of the status log line [s]; 0 disables it.
         allow_remote: Permit listen endpoints that are not loopback (other
             machines may then publish or subscribe: use the access-controlled
@@ -89,6 +92,7 @@ class FeedConfig:
     lease_s: float = 1.0
     spin_us: int = 0
     rt_priority: int = 0
+    cpus: tuple[int, ...] = ()
     status_interval_s: float = 10.0
     allow_remote: bool = False
 
@@ -132,6 +136,8 @@ class FeedConfig:
             raise ConfigError(f"{TABLE}.spin_us", "must be >= 0")
         if not 0 <= self.rt_priority <= MAX_PRIORITY:
             raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
+        if problem := cpus_problem(self.cpus):
+            raise ConfigError(f"{TABLE}.cpus", problem)
         if not (math.isfinite(self.status_interval_s) and self.status_interval_s >= 0):
             raise ConfigError(f"{TABLE}.status_interval_s", "must be >= 0")
 

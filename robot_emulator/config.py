@@ -16,7 +16,7 @@ from typing import Any, Final
 
 from protocol.process.config import ConfigError, parse_version
 from protocol.process.config import load_config as load_layered
-from protocol.process.realtime import MAX_PRIORITY
+from protocol.process.realtime import MAX_PRIORITY, cpus_problem
 from protocol.wire.keys import DEFAULT_CELL, scene_key
 from protocol.world.robots import DESCRIPTIONS, check_tool
 
@@ -83,6 +83,9 @@ class EmulatorConfig:
             (:mod:`protocol.process.realtime`); 0 is the ordinary scheduler. Above
             the controller's: the emulator is the robot, whose cycle nothing
             on the PC may delay.
+        cpus: CPUs to pin the whole process to, zenoh's threads included
+            (:mod:`protocol.process.realtime`); empty: where the kernel
+            places it.
         watchdog_cycles: Swerve program: cycles without a command before it
             decelerates.
         stop_deceleration: Swerve program: deceleration on watchdog or refused
@@ -128,6 +131,7 @@ class EmulatorConfig:
     allow_remote: bool = False
     spin_us: int | None = None
     rt_priority: int = 80
+    cpus: tuple[int, ...] = ()
     watchdog_cycles: int = 5
     stop_deceleration: float = 10.0
     stall_timeout_s: float = 2.0
@@ -196,6 +200,8 @@ class EmulatorConfig:
             raise ConfigError(f"{TABLE}.status_interval_s", "must be >= 0")
         if not 0 <= self.rt_priority <= MAX_PRIORITY:
             raise ConfigError(f"{TABLE}.rt_priority", f"must be 0-{MAX_PRIORITY}")
+        if problem := cpus_problem(self.cpus):
+            raise ConfigError(f"{TABLE}.cpus", problem)
         if self.start_at_ns is not None and self.start_at_ns < 0:
             raise ConfigError(f"{TABLE}.start_at_ns", "must be >= 0 (time.time_ns)")
         if self.scenario is not None and not self.scenario.strip():

@@ -9,8 +9,9 @@ clearance on the same snapshot as ``actual_q``. A source never blocks.
 
 * :class:`ScenarioSource` evaluates the scenario on the emulator's **own cycle
   clock**: tick ``k`` is scenario time ``t = (k - start_tick) * dt``, the same
-  clock as RTDE ``timestamp`` (overruns skip deadlines without ticking, so
-  like ``timestamp`` it falls behind the wall clock by the skipped cycles). It
+  clock as RTDE ``timestamp`` (an overrun's skipped cycles advance it too,
+  :meth:`~robot_emulator.robot.Robot.catch_up`, so like ``timestamp`` it
+  keeps pace with the wall clock). It
   needs nothing from the feed, so a feed that dies or freezes cannot hide a
   collision: the obstacles keep moving here whatever the feed publishes.
   Before the start (``t < 0``) the obstacles stand where they are at

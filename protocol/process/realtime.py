@@ -17,6 +17,13 @@ lock the machine.
 The priority is set on every thread the process has (``/proc/self/task``) and
 is inherited by the threads it starts later, zenoh's among them; the call
 belongs at the start of ``main``, before sessions and sockets are opened.
+
+The same call can pin the process to CPUs (their ``cpus`` setting, empty by
+default: the kernel places them). On a machine with few cores, the emulator
+on one core and the controller on another keep each one's caches warm and
+stop them from preempting each other (``swerve run --pin``); the pinning is
+set on every thread and inherited by later ones too. A CPU the process may
+not use is refused in words, and the process runs on where the kernel puts it.
 """
 
 from __future__ import annotations
@@ -28,8 +35,10 @@ from dataclasses import dataclass, replace
 __all__ = [
     "MAX_PRIORITY",
     "Scheduling",
+    "cpus_problem",
     "current_scheduling",
     "enter_realtime",
+    "request_cpus",
     "request_realtime",
 ]
 
@@ -54,12 +63,18 @@ class Scheduling:
         priority: The real-time priority, 1-99; 0 for ordinary policies.
         requested: The priority asked for; 0 when none was.
         reason: Why the request failed, with the fix; empty when it did not.
+        cpus: The CPUs the process may run on (empty where unknown).
+        cpus_requested: The CPUs asked for; empty when none were.
+        cpu_reason: Why the pinning failed; empty when it did not.
     """
 
     policy: str
     priority: int
     requested: int = 0
     reason: str = ""
+    cpus: tuple[int, ...] = ()
+    cpus_requested: tuple[int, ...] = ()
+    cpu_reason: str = ""
 
     @property
     def realtime(self) -> bool:
@@ -81,16 +96,67 @@ class Scheduling:
             "priority": self.priority,
             "requested": self.requested,
             "reason": self.reason,
+            "cpus": list(self.cpus),
+            "cpus_requested": list(self.cpus_requested),
+            "cpu_reason": self.cpu_reason,
         }
 
 
+def _cpus_now() -> tuple[int, ...]:
+    """The CPUs the calling thread may run on (empty where the OS cannot say)."""
+    if not hasattr(os, "sched_getaffinity"):
+        return ()
+    return tuple(sorted(os.sched_getaffinity(0)))
+
+
 def current_scheduling() -> Scheduling:
-    """The calling thread's policy and priority."""
+    """The calling thread's policy and priority (:func:`enter_realtime` adds CPUs)."""
     if not hasattr(os, "sched_getscheduler"):
         return Scheduling("unsupported", 0)
     policy = os.sched_getscheduler(0)
     priority = os.sched_getparam(0).sched_priority
     return Scheduling(_POLICY_NAMES.get(policy, f"policy {policy}"), priority)
+
+
+def cpus_problem(cpus: tuple[int, ...]) -> str:
+    """What is wrong with a ``cpus`` setting as written (empty: nothing)."""
+    if any(c < 0 for c in cpus):
+        return f"CPU numbers are >= 0, got {list(cpus)}"
+    if len(set(cpus)) != len(cpus):
+        return f"each CPU once, got {list(cpus)}"
+    return ""
+
+
+def request_cpus(cpus: tuple[int, ...]) -> str:
+    """Pin every thread of this process to ``cpus`` (empty: leave it as it is).
+
+    Args:
+        cpus: CPU numbers, each one the process may use now.
+
+    Returns:
+        Why the pinning was refused, in words; empty when it was done.
+    """
+    if not cpus:
+        return ""
+    if not hasattr(os, "sched_setaffinity"):
+        return "CPU pinning is not supported on this OS"
+    allowed = os.sched_getaffinity(0)
+    missing = sorted(set(cpus) - allowed)
+    if missing:
+        return (
+            f"CPU {', '.join(map(str, missing))} is not available to this process "
+            f"(it may use {', '.join(map(str, sorted(allowed)))}): check the cpus "
+            "setting against nproc and the process's cgroup"
+        )
+    try:
+        for tid in _thread_ids():
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except ProcessLookupError:
+                continue  # the thread ended since the listing
+    except OSError as exc:
+        return f"pinning to CPUs {cpus} failed: {exc.strerror}"
+    return ""
 
 
 def _thread_ids() -> list[int]:
@@ -147,14 +213,26 @@ def request_realtime(priority: int) -> Scheduling:
     return replace(current_scheduling(), requested=priority)
 
 
-def enter_realtime(priority: int, logger: logging.Logger | None = None) -> Scheduling:
-    """:func:`request_realtime`, then one log line saying what came of it.
+def enter_realtime(
+    priority: int, logger: logging.Logger | None = None, cpus: tuple[int, ...] = ()
+) -> Scheduling:
+    """:func:`request_realtime` and :func:`request_cpus`, each with a log line.
 
     A refusal is a warning, not an error: the process runs on, but a loaded
     machine will make it miss deadlines, and the user should know why.
     """
-    result = request_realtime(priority)
+    cpu_reason = request_cpus(cpus)
+    result = replace(
+        request_realtime(priority),
+        cpus=_cpus_now(),
+        cpus_requested=cpus,
+        cpu_reason=cpu_reason,
+    )
     out = logger or log
+    if cpu_reason:
+        out.warning("cpus: %s; running where the kernel places it", cpu_reason)
+    elif cpus:
+        out.info("cpus: pinned to %s", ", ".join(map(str, result.cpus)))
     if result.realtime:
         out.info("scheduling: %s", result.describe())
     elif result.requested:

@@ -7,6 +7,7 @@ through the processes' summaries.
 
 from __future__ import annotations
 
+import logging
 import os
 
 import pytest
@@ -139,3 +140,37 @@ def test_enter_realtime_logs_the_grant_and_warns_of_a_refusal(
     with caplog.at_level("INFO", logger="protocol.process.realtime"):
         realtime.enter_realtime(0)
     assert not caplog.records, "nothing asked, nothing said"
+
+
+def test_cpus_as_written_are_checked() -> None:
+    assert realtime.cpus_problem(()) == ""
+    assert realtime.cpus_problem((0, 1)) == ""
+    assert "each CPU once" in realtime.cpus_problem((1, 1))
+    assert ">= 0" in realtime.cpus_problem((-1,))
+
+
+def test_pinning_to_a_cpu_the_process_may_use_takes_effect() -> None:
+    before = os.sched_getaffinity(0)
+    one = min(before)
+    try:
+        assert realtime.request_cpus((one,)) == ""
+        assert os.sched_getaffinity(0) == {one}
+        assert realtime.enter_realtime(0).cpus == (one,)
+    finally:
+        os.sched_setaffinity(0, before)
+
+
+def test_a_cpu_the_process_may_not_use_is_refused_in_words_and_nothing_moves(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    before = os.sched_getaffinity(0)
+    missing = max(before) + 64
+    reason = realtime.request_cpus((missing,))
+    assert f"CPU {missing} is not available to this process" in reason
+    assert os.sched_getaffinity(0) == before
+    with caplog.at_level(logging.WARNING):
+        result = realtime.enter_realtime(0, cpus=(missing,))
+    assert result.cpu_reason == reason
+    assert result.cpus_requested == (missing,)
+    assert result.as_dict()["cpus"] == sorted(before)
+    assert "running where the kernel places it" in caplog.text
