@@ -683,6 +683,30 @@ class DistanceScene(Sequence[DistancePair]):
 
 
 # ------------------------------------------------------------ building
+def _rotation(quaternion: tuple[float, float, float, float]) -> Matrix:
+    """The rotation matrix of a unit quaternion ``(x, y, z, w)``, (3, 3)."""
+    qx, qy, qz, qw = quaternion
+    return np.array(
+        [
+            [
+                1 - 2 * (qy * qy + qz * qz),
+                2 * (qx * qy - qw * qz),
+                2 * (qx * qz + qw * qy),
+            ],
+            [
+                2 * (qx * qy + qw * qz),
+                1 - 2 * (qx * qx + qz * qz),
+                2 * (qy * qz - qw * qx),
+            ],
+            [
+                2 * (qx * qz - qw * qy),
+                2 * (qy * qz + qw * qx),
+                1 - 2 * (qx * qx + qy * qy),
+            ],
+        ]
+    )
+
+
 def _capsule_axis(o: Obstacle) -> tuple[float, float, float, float, float, float]:
     """A capsule obstacle's axis as ``(q0, d2)`` [m], six floats.
 
@@ -712,7 +736,8 @@ class _ObstacleTable(NamedTuple):
         rho: Radii about the reference segment [m] (0 for boxes), (N,).
         radius_sum: ``r_capsule + rho`` per pair [m], (N, m).
         ids: Feed ids, (N,).
-        boxes: Row indices of the boxes.
+        boxes: Per box: its row, centre [m] (3,), rotation box to base (3, 3)
+            and half extents [m] (3,).
     """
 
     q0: Matrix
@@ -722,7 +747,7 @@ class _ObstacleTable(NamedTuple):
     rho: Vector
     radius_sum: Matrix
     ids: IndexArray
-    boxes: list[int]
+    boxes: list[tuple[int, Vector, Matrix, Vector]]
 
 
 class SceneBuilder:
@@ -775,10 +800,26 @@ class SceneBuilder:
         native.segment_pairs(
             seg.p0, seg.d_l, seg.l2, seg.inv_l2, table.q0, table.d2, x, t, d_o
         )
-        d = d_o - table.radius_sum
         explicit: dict[int, tuple[Vector, Vector]] = {}
-        for j in table.boxes:
-            self._box_pairs(obstacles[j], j, seg, d=d, d_o=d_o, x=x, out=explicit)
+        inside: list[tuple[int, list[int]]] = []
+        for j, centre, rotation, half in table.boxes:
+            # Exact closest points, compiled (kernels.box_pairs); an axis
+            # inside the box is measured by coal's signed distance below.
+            normal = np.empty((m, 3))
+            witness = np.empty((m, 3))
+            axis_inside = np.zeros(m, dtype=np.bool_)
+            if native.box_pairs(
+                seg.p0, seg.d_l, centre, rotation, half, d_o[j], x[j], np.empty(m),
+                normal, witness, axis_inside,
+            ):  # fmt: skip
+                inside.append((j, np.flatnonzero(axis_inside).tolist()))
+            for k in range(m):
+                explicit[j * m + k] = (normal[k], witness[k])
+        d = d_o - table.radius_sum
+        for j, links in inside:
+            self._box_pairs(
+                obstacles[j], j, seg, links, d=d, d_o=d_o, x=x, out=explicit
+            )
         return DistanceScene(
             model,
             d=d,
@@ -822,7 +863,14 @@ class SceneBuilder:
                 )
                 continue
             if shape is Shape.BOX:
-                boxes.append(j)
+                boxes.append(
+                    (
+                        j,
+                        np.array([x, y, z]),
+                        _rotation(o.orientation),
+                        np.array(o.size, dtype=np.float64),
+                    )
+                )
                 rho = 0.0
             else:
                 rho = o.size[0]
@@ -858,13 +906,18 @@ class SceneBuilder:
         obstacle: Obstacle,
         j: int,
         seg: CapsuleSegments,
+        links: list[int],
         *,
         d: Matrix,
         d_o: Matrix,
         x: Matrix,
         out: dict[int, tuple[Vector, Vector]],
     ) -> None:
-        """Row ``j`` (a box) of the pair arrays from ``coal.distance``, in place."""
+        """Pairs ``(j, k)`` (``k`` in ``links``) of a box by ``coal.distance``.
+
+        For a capsule whose axis meets the box: coal's signed distance gives
+        the penetration depth and its normal.
+        """
         model = self.model
         geometry = model.geometry_model.geometryObjects
         placements = model.geometry_data.oMg
@@ -878,7 +931,7 @@ class SceneBuilder:
         m = seg.p0.shape[0]
         p0 = seg.p0.tolist()
         d_l = seg.d_l.tolist()
-        for k in range(m):
+        for k in links:
             result.clear()
             distance = coal.distance(
                 geometry[k].geometry, placements[k], shape, placement, request, result

@@ -57,6 +57,7 @@ from controller.kernel_codes import (
 
 # The status codes and table layouts are controller.kernel_codes'.
 __all__ = [
+    "box_pairs",
     "box_qp",
     "clik_step",
     "gram_solve",
@@ -467,6 +468,119 @@ def clik_step(  # noqa: PLR0917 (compiled calls are positional)
         qd[c] *= scale
     diag[3] = scale
     return 1
+
+
+@numba.njit(
+    "intp(float64[:, :], float64[:, :], float64[:], float64[:, :], float64[:], "
+    "float64[:], float64[:], float64[:], float64[:, :], float64[:, :], boolean[:])",
+    cache=True,
+    nogil=True,
+)
+def box_pairs(  # noqa: PLR0917 (compiled calls are positional)
+    p0: np.ndarray,
+    d_l: np.ndarray,
+    centre: np.ndarray,
+    rot: np.ndarray,
+    half: np.ndarray,
+    d_o: np.ndarray,
+    x: np.ndarray,
+    dist2: np.ndarray,
+    normal: np.ndarray,
+    witness: np.ndarray,
+    inside: np.ndarray,
+) -> int:
+    """Every link axis (m) against one box: closest points, exactly.
+
+    In the box frame (``rot``: box to base, ``centre``, half extents
+    ``half``) the link axis is ``a + s u``, ``s`` in [0, 1], and the squared
+    distance to the box, ``f(s) = sum_i max(0, |a_i + s u_i| - h_i)^2``, is
+    convex and piecewise quadratic, with a break wherever ``a_i + s u_i =
+    +-h_i``. Each piece's minimum is in closed form, so the least over the
+    pieces is the exact minimum (no iteration). Writes per link ``d_o`` (axis
+    to box surface [m]), ``x`` (= ``s``), ``dist2``, the unit normal from the
+    box to the axis point and the box's witness point (base frame). An axis
+    that meets the box (``f = 0``: a capsule in penetration) has no normal
+    here: ``inside`` is set, and the caller measures that pair by coal's
+    signed distance. Returns how many are inside.
+    """
+    m = p0.shape[0]
+    hx, hy, hz = half[0], half[1], half[2]
+    count = 0
+    cuts = np.empty(8)
+    for k in range(m):
+        # The axis in the box frame: a = R^T (p0 - c), u = R^T d_l.
+        rx, ry, rz = p0[k, 0] - centre[0], p0[k, 1] - centre[1], p0[k, 2] - centre[2]
+        ax = rot[0, 0] * rx + rot[1, 0] * ry + rot[2, 0] * rz
+        ay = rot[0, 1] * rx + rot[1, 1] * ry + rot[2, 1] * rz
+        az = rot[0, 2] * rx + rot[1, 2] * ry + rot[2, 2] * rz
+        lx, ly, lz = d_l[k, 0], d_l[k, 1], d_l[k, 2]
+        ux = rot[0, 0] * lx + rot[1, 0] * ly + rot[2, 0] * lz
+        uy = rot[0, 1] * lx + rot[1, 1] * ly + rot[2, 1] * lz
+        uz = rot[0, 2] * lx + rot[1, 2] * ly + rot[2, 2] * lz
+        a = (ax, ay, az)
+        u = (ux, uy, uz)
+        h = (hx, hy, hz)
+        n = 0
+        cuts[n] = 0.0
+        n += 1
+        for i in range(3):
+            if u[i] != 0.0:
+                for bound in (h[i], -h[i]):
+                    s_cut = (bound - a[i]) / u[i]
+                    if 0.0 < s_cut < 1.0:
+                        cuts[n] = s_cut
+                        n += 1
+        cuts[n] = 1.0
+        n += 1
+        cuts[:n].sort()
+        best_f = math.inf
+        best_s = 0.0
+        for piece in range(n - 1):
+            lo, hi = cuts[piece], cuts[piece + 1]
+            mid = 0.5 * (lo + hi)
+            quad = 0.0
+            lin = 0.0
+            for i in range(3):
+                p_i = a[i] + mid * u[i]
+                if p_i > h[i]:
+                    quad += u[i] * u[i]
+                    lin += u[i] * (a[i] - h[i])
+                elif p_i < -h[i]:
+                    quad += u[i] * u[i]
+                    lin += u[i] * (a[i] + h[i])
+            s_opt = lo
+            if quad > 0.0:
+                s_opt = min(max(-lin / quad, lo), hi)
+            f = 0.0
+            for i in range(3):
+                p_i = a[i] + s_opt * u[i]
+                excess = abs(p_i) - h[i]
+                if excess > 0.0:
+                    f += excess * excess
+            if f < best_f:
+                best_f, best_s = f, s_opt
+        px, py, pz = ax + best_s * ux, ay + best_s * uy, az + best_s * uz
+        bx, by, bz = min(max(px, -hx), hx), min(max(py, -hy), hy), min(max(pz, -hz), hz)
+        x[k] = best_s
+        dist2[k] = best_f
+        wx = centre[0] + rot[0, 0] * bx + rot[0, 1] * by + rot[0, 2] * bz
+        wy = centre[1] + rot[1, 0] * bx + rot[1, 1] * by + rot[1, 2] * bz
+        wz = centre[2] + rot[2, 0] * bx + rot[2, 1] * by + rot[2, 2] * bz
+        witness[k, 0], witness[k, 1], witness[k, 2] = wx, wy, wz
+        dist = math.sqrt(best_f)
+        if not dist > _TINY_DISTANCE:
+            inside[k] = True
+            count += 1
+            d_o[k] = 0.0
+            normal[k, 0], normal[k, 1], normal[k, 2] = 0.0, 0.0, 0.0
+            continue
+        inside[k] = False
+        d_o[k] = dist
+        nx, ny, nz = (px - bx) / dist, (py - by) / dist, (pz - bz) / dist
+        normal[k, 0] = rot[0, 0] * nx + rot[0, 1] * ny + rot[0, 2] * nz
+        normal[k, 1] = rot[1, 0] * nx + rot[1, 1] * ny + rot[1, 2] * nz
+        normal[k, 2] = rot[2, 0] * nx + rot[2, 1] * ny + rot[2, 2] * nz
+    return count
 
 
 _OUT = "float64[:], float64[:, :], float64[:], intp[:], intp[:], boolean[:]"

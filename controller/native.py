@@ -41,6 +41,7 @@ __all__ = [
     "MODULE",
     "REASON",
     "Kernels",
+    "box_pairs",
     "box_qp",
     "clik_step",
     "digest_path",
@@ -61,6 +62,7 @@ MODULE: Final = "_kernels_native"
 """The extension module's name (``controller/_kernels_native.<abi>.so``)."""
 EXPORTS: Final = (
     "segment_pairs",
+    "box_pairs",
     "gram_solve",
     "clik_step",
     "obstacle_rows",
@@ -111,6 +113,7 @@ class Kernels:
     reason: str
     """Why ``jit`` (empty for ``native``)."""
     segment_pairs: Callable[..., None]
+    box_pairs: Callable[..., int]
     gram_solve: Callable[..., int]
     clik_step: Callable[..., int]
     obstacle_rows: Callable[..., int]
@@ -177,6 +180,7 @@ BACKEND: Final = _LOADED.backend
 REASON: Final = _LOADED.reason
 """Why the kernels are numba's JIT ones (empty when native)."""
 segment_pairs: Final = _LOADED.segment_pairs
+box_pairs: Final = _LOADED.box_pairs
 gram_solve: Final = _LOADED.gram_solve
 clik_step: Final = _LOADED.clik_step
 obstacle_rows: Final = _LOADED.obstacle_rows

@@ -411,3 +411,43 @@ def test_builder_reuses_the_table_of_the_same_tuple() -> None:
     reference = compute_scene(model, list(obstacles))
     np.testing.assert_allclose(second.d, reference.d, atol=1e-12)
     assert not np.allclose(first.d, second.d)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    joint_angles,
+    points,
+    unit_quaternions,
+    st.tuples(*[st.floats(0.01, 0.3)] * 3),
+)
+def test_compiled_box_pairs_are_coals_distances(
+    q: Array, centre: Array, quaternion: Array, half: tuple[float, float, float]
+) -> None:
+    # kernels.box_pairs (exact, per piece of the convex squared distance)
+    # against coal's GJK on every link; where an axis meets the box the scene
+    # takes coal's signed distance itself.
+    MODEL.update(q)
+    position = (float(centre[0]), float(centre[1]), float(centre[2]))
+    box = Obstacle(4, Shape.BOX, position, _unit(quaternion), half)
+    scene = compute_scene(MODEL, [box])
+    seg = MODEL.capsule_segments()
+    m = seg.p0.shape[0]
+    d, d_o, x = np.zeros((1, m)), np.zeros((1, m)), np.zeros((1, m))
+    coal_pairs: dict[int, tuple[Array, Array]] = {}
+    SceneBuilder(MODEL)._box_pairs(
+        box, 0, seg, list(range(m)), d=d, d_o=d_o, x=x, out=coal_pairs
+    )
+    rotation = quaternion_matrix(_unit(quaternion))
+    for k in range(m):
+        pair = scene[k]
+        # coal's GJK stops about 1e-6 m short (the exact value is the sampled
+        # reference's, test_box_obstacles_against_the_sampled_reference).
+        assert pair.d == pytest.approx(float(d[0, k]), abs=1e-5)
+        if d_o[0, k] > 1e-3:
+            # Outside: a closest pair (a face parallel to the axis has many):
+            # the box's witness on the box, the gap along the normal.
+            gap = pair.p_robot - pair.p_obstacle
+            assert float(np.linalg.norm(gap)) == pytest.approx(pair.d_o, abs=1e-9)
+            np.testing.assert_allclose(gap / pair.d_o, pair.normal, atol=1e-9)
+            local = rotation.T @ (pair.p_obstacle - centre)
+            assert np.all(np.abs(local) <= np.array(half) + 1e-9)

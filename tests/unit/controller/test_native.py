@@ -181,6 +181,13 @@ def test_both_backends_measure_the_same_scene_and_solve_the_same_gram(
         backend.segment_pairs(p0, d_l, l2, inv_l2, q0, d2, x, t, d_o)
         y = np.full(a.shape[0], np.nan)
         solved = backend.gram_solve(a, b, 1e-3, np.empty((a.shape[0],) * 2), y)
-        outs.append((x, t, d_o, solved, y))
+        box = [np.full(links, np.nan) for _ in range(3)]
+        box += [np.full((links, 3), np.nan) for _ in range(2)]
+        inside = np.zeros(links, dtype=np.bool_)
+        rotation = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))[0]
+        count = backend.box_pairs(
+            p0, d_l, q0[0], rotation, np.array([0.05, 0.1, 0.2]), *box, inside
+        )
+        outs.append((x, t, d_o, solved, y, count, inside, *box))
     for got, want in zip(*outs, strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
