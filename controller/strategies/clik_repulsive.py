@@ -156,6 +156,7 @@ TABLE: Final = "controller.strategy.clik_repulsive"
 _SECOND_ROW: Final = 5
 """End (exclusive) of rows ``J_r4, J_r5`` in the stacked ``J`` (eq. 10)."""
 _POINT_ROWS: Final = 3
+"""Rows of a point Jacobian ``J_0p``: the scalar fast path of :func:`dls_solve`."""
 _MODE_ROWS: Final = {
     Mode.SIX_DOF: 0.0,
     Mode.SCHOENFLIES: 2.0,
@@ -165,10 +166,10 @@ _MODE_ROWS: Final = {
 _DIAGNOSTICS: Final = 6
 """Length of ``kernels.clik_step``'s ``diag``."""
 _NO_PAIRS: Final = np.zeros(0)
+"""The kernel's scene arrays when there is no scene (read-only use)."""
 _NO_POINTS: Final = np.zeros((0, 3))
 _NO_LINKS: Final = np.zeros(0, dtype=np.intp)
 _NO_MASK: Final = np.zeros(0, dtype=np.bool_)
-"""Rows of a point Jacobian ``J_0p``: the scalar fast path of :func:`dls_solve`."""
 _TWO_THIRDS_PI: Final = 2.0 * math.pi / 3.0
 _NEAR_THRESHOLD: Final = 4.0
 """Below ``_NEAR_THRESHOLD epsilon^2`` the 3x3 fast path hands over to LAPACK."""
@@ -595,7 +596,10 @@ class ClikRepulsive:
     obstacles, ``x_dot_o = a_v v_rep d_hat_o`` and the mode's second term
     ``J_M* [x_dot_o; 0]``, then saturation. Without a pair inside its
     influence radius the second term is exactly zero and ``qd`` is the
-    saturated ``qd_clik``.
+    saturated ``qd_clik``. Where neither eq. 2 nor the repulsion needs damping
+    (the common case) the whole step runs compiled
+    (``controller.kernels.clik_step``); the numpy form here is its reference
+    (the tests hold them together) and the path for every damped case.
 
     Args:
         params: The parameters (see :class:`ClikRepulsiveParams`).
