@@ -91,6 +91,13 @@ def verdict(summary: dict[str, Any]) -> tuple[bool, list[str]]:
             f"obstacle data stale in {stale} of {cycles} cycles "
             f"(limit {STALE_SHARE_LIMIT:.0%})"
         )
+    ours = (summary.get("deadline_misses") or {}).get("ours")
+    if ours is None:
+        reasons.append("deadline misses not analysed")
+    elif ours:
+        # A miss in a machine stall or while the controller waited for a core
+        # is the host's; one without either is the controller's own.
+        reasons.append(f"{ours} deadline misses of our own (must be 0)")
     if summary.get("interrupted"):
         reasons.append("interrupted")
     return not reasons, reasons

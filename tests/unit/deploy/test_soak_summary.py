@@ -28,6 +28,8 @@ def _good() -> dict[str, Any]:
         "exit_codes": {"controller": 0, "feed": 0, "emulator": 0, "probe": 0},
         "interrupted": False,
         "stale_cycles": 10,  # 1 %: allowed
+        # Misses the host caused are not ours: allowed.
+        "deadline_misses": {"ours": 0, "during_machine_stalls": 3, "total": 3},
     }
 
 
@@ -44,6 +46,8 @@ def test_verdict_passes_a_clean_soak() -> None:
         ({"contacts": 1}, "contacts = 1"),
         ({"cycles": 0}, "no control cycles"),
         ({"interrupted": True}, "interrupted"),
+        ({"deadline_misses": {"ours": 14}}, "14 deadline misses of our own"),
+        ({"deadline_misses": {}}, "deadline misses not analysed"),
         ({"stale_cycles": 11}, "obstacle data stale in 11 of 1000"),
         ({"exit_codes": {"feed": -9}}, "feed exited with -9"),
         ({"processes": {"feed": {"fd_growth": 1}}}, "feed: open fds grew by 1"),
