@@ -41,25 +41,27 @@ Per obstacle shape
   - (c) ``cos(alpha) < 0``: ``d_o = |d_p|``, ``x = 0`` (eq. 6);
 
   and ``P_r = p0 + x d_l``. :func:`segment_point_distance` is the literal
-  form (cross product in eq. 5); the hot path evaluates the same cases on
-  all ``N x m`` pairs at once from ``d_l . d_p`` and ``|d_p|^2`` (one small
-  matrix product, ``CapsuleSegments.point_matrix``), with eq. 5's
-  ``|d_l x d_p|^2`` taken by Lagrange's identity
-  ``|d_l|^2 |d_p|^2 - (d_l . d_p)^2``; a unit test holds the two together
-  to 1e-9 m. Near a link axis that form resolves ``d_o`` to ~1e-8 m (the
-  square root of rounding in ``d_o^2``); normals are taken from the vectors,
-  not from ``d_o``, so they stay unit.
+  form (cross product in eq. 5); ``_sphere_pairs`` evaluates the same cases
+  on all ``N x m`` pairs at once from ``d_l . d_p`` and ``|d_p|^2`` (one
+  small matrix product, ``CapsuleSegments.point_matrix``, eq. 5's ``|d_l x
+  d_p|^2`` by Lagrange's identity); a unit test holds the two together to
+  1e-9 m. The hot path computes a sphere as a capsule of length 0 (below),
+  which clamps the same projection: the unit tests hold it to
+  ``_sphere_pairs``. Normals are taken from the vectors, not from ``d_o``,
+  so they stay unit.
 * **capsule**: closest points of two segments (the link axis and the
-  obstacle axis), Ericson's clamped solution (:func:`segment_segment_closest`),
-  vectorised over all pairs the same way; ``P_o`` is then the closest point
-  on the obstacle's axis and the distance is as for spheres. Vectorised
-  numpy beat ``coal.distance`` in a Python loop by several times for 8
-  capsule obstacles (docs/performance.md, "Costs of the parts"), so numpy it
-  is.
-* **box**: ``coal.distance`` (GJK/EPA, signed distance) between the capsule
-  and the box, one Python call per pair: fine for a few boxes, the cost to
-  watch for many. ``P_r`` is the capsule
-  witness moved by one radius against the normal, onto the axis.
+  obstacle axis), Ericson's clamped solution (:func:`segment_segment_closest`);
+  ``P_o`` is then the closest point on the obstacle's axis and the distance
+  is as for spheres. Spheres and capsules of a scene take one compiled pass
+  (``controller.kernels.segment_pairs``), held by the unit tests to the
+  vectorised numpy forms ``_capsule_pairs`` and ``_sphere_pairs``
+  (docs/performance.md, "The hot path compiled").
+* **box**: the exact closest points of each link axis to the oriented box
+  (``controller.kernels.box_pairs``: the squared distance along the axis is
+  convex and piecewise quadratic, each piece minimised in closed form);
+  where an axis meets the box, ``coal.distance`` (GJK/EPA, signed distance)
+  between the capsule and the box gives the penetration, and ``P_r`` is the
+  capsule witness moved by one radius against the normal, onto the axis.
 
 Only the ``(N, m)`` scalars (``d``, ``d_o``, ``x``) are computed eagerly; the
 ``(P, 3)`` arrays ``p_robot``, ``p_obstacle`` and ``normal`` are computed on
@@ -778,8 +780,9 @@ class SceneBuilder:
         r"""Distances of every capsule to every obstacle, without Jacobians.
 
         Call after ``model.update(q)``. Spheres and capsules take one
-        compiled pass (:func:`controller.kernels.segment_pairs`: a sphere is
-        an axis of length 0); boxes go through coal.
+        compiled pass (``controller.kernels.segment_pairs``: a sphere is an
+        axis of length 0), each box one more (``controller.kernels.box_pairs``),
+        and coal measures only a link axis inside a box.
 
         Args:
             obstacles: The obstacles in the base frame (protocol schema).
@@ -842,7 +845,8 @@ class SceneBuilder:
         obstacle (reference segment start and vector, velocity, speed,
         radius about the segment, id), then one array holds them all: numpy
         calls cost more than this arithmetic on a few obstacles. A box's
-        segment is its centre (its distances come from coal). A tuple of
+        segment is its centre (its pairs are measured apart, with its
+        rotation and half extents). A tuple of
         frozen obstacles that is the very object of the previous call (the
         loop re-using a scene until the feed sends the next) is not read
         again.
