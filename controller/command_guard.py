@@ -76,7 +76,6 @@ class CommandGuard:
             msg = "limits and dt must be > 0"
             raise ValueError(msg)
         self._previous = np.zeros_like(self.qd_max)
-        self._previous_list: list[float] = self._previous.tolist()
         self._qd_max_list: list[float] = self.qd_max.tolist()
         self._dqd_max_list: list[float] = self.dqd_max.tolist()
         self._out = np.zeros_like(self.qd_max)
@@ -99,7 +98,6 @@ class CommandGuard:
             self._previous[:] = 0.0
         else:
             np.clip(qd, -self.qd_max, self.qd_max, out=self._previous)
-        self._previous_list = self._previous.tolist()
 
     def __call__(self, qd: npt.ArrayLike) -> tuple[_F64, GuardVerdict]:
         """Check one command.
@@ -128,7 +126,7 @@ class CommandGuard:
             values = [v / speed_ratio for v in values]
             self.speed_clamps += 1
             verdict = GuardVerdict.CLAMPED
-        previous = self._previous_list
+        previous = self._previous.tolist()
         change = [v - p for v, p in zip(values, previous, strict=True)]
         accel_ratio = max(map(_ratio, change, self._dqd_max_list))
         if accel_ratio > 1.0:
@@ -139,5 +137,4 @@ class CommandGuard:
             verdict = GuardVerdict.CLAMPED
         out[:] = values
         self._previous[:] = values
-        self._previous_list = values
         return out, verdict

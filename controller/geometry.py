@@ -685,30 +685,6 @@ class DistanceScene(Sequence[DistancePair]):
 
 
 # ------------------------------------------------------------ building
-def _rotation(quaternion: tuple[float, float, float, float]) -> Matrix:
-    """The rotation matrix of a unit quaternion ``(x, y, z, w)``, (3, 3)."""
-    qx, qy, qz, qw = quaternion
-    return np.array(
-        [
-            [
-                1 - 2 * (qy * qy + qz * qz),
-                2 * (qx * qy - qw * qz),
-                2 * (qx * qz + qw * qy),
-            ],
-            [
-                2 * (qx * qy + qw * qz),
-                1 - 2 * (qx * qx + qz * qz),
-                2 * (qy * qz - qw * qx),
-            ],
-            [
-                2 * (qx * qz - qw * qy),
-                2 * (qy * qz + qw * qx),
-                1 - 2 * (qx * qx + qy * qy),
-            ],
-        ]
-    )
-
-
 def _capsule_axis(o: Obstacle) -> tuple[float, float, float, float, float, float]:
     """A capsule obstacle's axis as ``(q0, d2)`` [m], six floats.
 
@@ -723,6 +699,11 @@ def _capsule_axis(o: Obstacle) -> tuple[float, float, float, float, float, float
     ky = 2.0 * (qy * qz - qw * qx) * half
     kz = (1.0 - 2.0 * (qx * qx + qy * qy)) * half
     return (x - kx, y - ky, z - kz, 2.0 * kx, 2.0 * ky, 2.0 * kz)
+
+
+_Box = tuple[int, Vector, Matrix, Vector]
+"""A box of the table: its row, centre [m] (3,), rotation box to base (3, 3), half
+extents [m] (3,)."""
 
 
 class _ObstacleTable(NamedTuple):
@@ -749,7 +730,7 @@ class _ObstacleTable(NamedTuple):
     rho: Vector
     radius_sum: Matrix
     ids: IndexArray
-    boxes: list[tuple[int, Vector, Matrix, Vector]]
+    boxes: list[_Box]
 
 
 class SceneBuilder:
@@ -804,8 +785,9 @@ class SceneBuilder:
             seg.p0, seg.d_l, seg.l2, seg.inv_l2, table.q0, table.d2, x, t, d_o
         )
         explicit: dict[int, tuple[Vector, Vector]] = {}
-        inside: list[tuple[int, list[int]]] = []
-        for j, centre, rotation, half in table.boxes:
+        inside: list[tuple[_Box, list[int]]] = []
+        for box in table.boxes:
+            j, centre, rotation, half = box
             # Exact closest points, compiled (kernels.box_pairs); an axis
             # inside the box is measured by coal's signed distance below.
             normal = np.empty((m, 3))
@@ -815,13 +797,13 @@ class SceneBuilder:
                 seg.p0, seg.d_l, centre, rotation, half, d_o[j], x[j], np.empty(m),
                 normal, witness, axis_inside,
             ):  # fmt: skip
-                inside.append((j, np.flatnonzero(axis_inside).tolist()))
+                inside.append((box, np.flatnonzero(axis_inside).tolist()))
             for k in range(m):
                 explicit[j * m + k] = (normal[k], witness[k])
         d = d_o - table.radius_sum
-        for j, links in inside:
+        for box, links in inside:
             self._box_pairs(
-                obstacles[j], j, seg, links, d=d, d_o=d_o, x=x, out=explicit
+                obstacles[box[0]], box, seg, links, d=d, d_o=d_o, x=x, out=explicit
             )
         return DistanceScene(
             model,
@@ -867,11 +849,12 @@ class SceneBuilder:
                 )
                 continue
             if shape is Shape.BOX:
+                qx, qy, qz, qw = o.orientation
                 boxes.append(
                     (
                         j,
                         np.array([x, y, z]),
-                        _rotation(o.orientation),
+                        pin.Quaternion(qw, qx, qy, qz).toRotationMatrix(),
                         np.array(o.size, dtype=np.float64),
                     )
                 )
@@ -908,7 +891,7 @@ class SceneBuilder:
     def _box_pairs(
         self,
         obstacle: Obstacle,
-        j: int,
+        box: _Box,
         seg: CapsuleSegments,
         links: list[int],
         *,
@@ -919,6 +902,7 @@ class SceneBuilder:
     ) -> None:
         """Pairs ``(j, k)`` (``k`` in ``links``) of a box by ``coal.distance``.
 
+        ``box`` is the table's ``(j, centre, rotation, half)`` of ``obstacle``.
         For a capsule whose axis meets the box: coal's signed distance gives
         the penetration depth and its normal.
         """
@@ -927,11 +911,8 @@ class SceneBuilder:
         placements = model.geometry_data.oMg
         request, result = self._request, self._result
         shape = self._box(tuple(obstacle.size))
-        qx, qy, qz, qw = obstacle.orientation
-        placement = pin.SE3(
-            pin.Quaternion(qw, qx, qy, qz).toRotationMatrix(),
-            np.array(obstacle.position, dtype=np.float64),
-        )
+        j, centre, rotation, _ = box
+        placement = pin.SE3(rotation, centre)
         m = seg.p0.shape[0]
         p0 = seg.p0.tolist()
         d_l = seg.d_l.tolist()

@@ -50,8 +50,8 @@ as possible (figures: docs/performance.md, "Costs of the parts").
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import Final, NamedTuple
+from functools import cached_property, lru_cache
+from typing import Final
 
 import coal
 import numpy as np
@@ -73,14 +73,16 @@ _MIN_AXIS_LENGTH: Final = 1e-12
 _POSE_SIZE: Final = 6
 
 
-class CapsuleSegments(NamedTuple):
+class CapsuleSegments:
     r"""All capsules of the robot placed in the base frame at the current ``q``.
 
     Capsule ``k`` is the set of points within ``radius[k]`` of the segment
     ``p0[k]``-``p1[k]``, in description order. ``p0`` is the paper's
     proximal control point and ``p1`` the distal one (Figure 1), as the
-    description orders them. The derived products serve the vectorised
-    distance computations of :mod:`controller.geometry`.
+    description orders them. ``p0_dot_dl``, ``p0_sq`` and ``point_matrix``
+    serve only the numpy reference forms of :mod:`controller.geometry` (the
+    compiled hot path reads the endpoints): they are computed on first use,
+    not every cycle.
 
     Attributes:
         p0: First (proximal) endpoints in the base frame [m], shape (m, 3).
@@ -98,17 +100,24 @@ class CapsuleSegments(NamedTuple):
         ends: ``[p0; p1]`` [m], shape (2m, 3) (``p0`` and ``p1`` are its views).
     """
 
-    p0: Matrix
-    p1: Matrix
-    d_l: Matrix
-    l2: Vector
-    inv_l2: Vector
-    p0_dot_dl: Vector
-    p0_sq: Vector
-    point_matrix: Matrix
-    radius: Vector
-    link: IndexArray
-    ends: Matrix
+    def __init__(
+        self,
+        ends: Matrix,
+        *,
+        l2: Vector,
+        inv_l2: Vector,
+        radius: Vector,
+        link: IndexArray,
+    ) -> None:
+        m = ends.shape[0] // 2
+        self.ends = ends
+        self.p0: Matrix = ends[:m]
+        self.p1: Matrix = ends[m:]
+        self.d_l: Matrix = self.p1 - self.p0
+        self.l2 = l2
+        self.inv_l2 = inv_l2
+        self.radius = radius
+        self.link = link
 
     @classmethod
     def build(
@@ -120,7 +129,7 @@ class CapsuleSegments(NamedTuple):
         radius: Vector,
         link: IndexArray,
     ) -> CapsuleSegments:
-        """Segments and their derived products from the endpoints.
+        """Segments from the endpoints.
 
         Args:
             ends: ``[p0; p1]``, all first endpoints then all second ones, in
@@ -131,35 +140,40 @@ class CapsuleSegments(NamedTuple):
             link: DH frame indices, shape (m,).
 
         Returns:
-            The segments (``p0``, ``p1`` and ``d_l`` are views of ``ends`` and
-            of ``point_matrix``).
+            The segments (``p0`` and ``p1`` are views of ``ends``).
         """
-        m = ends.shape[0] // 2
-        p0 = ends[:m]
+        return cls(ends, l2=l2, inv_l2=inv_l2, radius=radius, link=link)
+
+    @cached_property
+    def _products(self) -> tuple[Vector, Vector]:
+        """``(|p0|^2, p0 . d_l)``, each (m,)."""
+        m = self.p0.shape[0]
+        # p0 * [p0; p1] summed over xyz: (2, m) = [|p0|^2; p0 . p1].
+        products = (self.p0 * self.ends.reshape(2, m, 3)).sum(axis=2)
+        return products[0], products[1] - products[0]
+
+    @property
+    def p0_sq(self) -> Vector:
+        """``|p0|^2`` [m^2], shape (m,)."""
+        return self._products[0]
+
+    @property
+    def p0_dot_dl(self) -> Vector:
+        """``p0 . d_l`` [m^2], shape (m,)."""
+        return self._products[1]
+
+    @cached_property
+    def point_matrix(self) -> Matrix:
+        """``(5, 2m)`` (class docstring): one matrix product for all point pairs."""
+        m = self.p0.shape[0]
         matrix = np.empty((5, 2 * m))
         # Rows 0-2, linear in the endpoints: [d_l^T, -2 p0^T] = ends^T @ C.
-        np.matmul(ends.T, _linear_rows(m), out=matrix[:3])
-        # p0 * [p0; p1] summed over xyz: (2, m) = [|p0|^2; p0 . p1].
-        products = (p0 * ends.reshape(2, m, 3)).sum(axis=2)
-        p0_sq = products[0]
-        p0_dot_dl = products[1] - p0_sq
-        matrix[3, :m] = -p0_dot_dl
-        matrix[3, m:] = p0_sq
+        np.matmul(self.ends.T, _linear_rows(m), out=matrix[:3])
+        matrix[3, :m] = -self.p0_dot_dl
+        matrix[3, m:] = self.p0_sq
         matrix[4, :m] = 0.0
         matrix[4, m:] = 1.0
-        return cls(
-            p0=p0,
-            p1=ends[m:],
-            d_l=matrix[:3, :m].T,
-            l2=l2,
-            inv_l2=inv_l2,
-            p0_dot_dl=p0_dot_dl,
-            p0_sq=p0_sq,
-            point_matrix=matrix,
-            radius=radius,
-            link=link,
-            ends=ends,
-        )
+        return matrix
 
 
 @lru_cache(maxsize=8)

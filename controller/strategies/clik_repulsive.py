@@ -166,10 +166,19 @@ _MODE_ROWS: Final = {
 _DIAGNOSTICS: Final = 6
 """Length of ``kernels.clik_step``'s ``diag``."""
 _NO_PAIRS: Final = np.zeros(0)
-"""The kernel's scene arrays when there is no scene (read-only use)."""
 _NO_POINTS: Final = np.zeros((0, 3))
-_NO_LINKS: Final = np.zeros(0, dtype=np.intp)
-_NO_MASK: Final = np.zeros(0, dtype=np.bool_)
+_NO_SCENE: Final = (
+    *(_NO_PAIRS,) * 4,
+    _NO_POINTS,
+    _NO_POINTS,
+    np.zeros(0, dtype=np.intp),
+    _NO_POINTS,
+    _NO_POINTS,
+    _NO_PAIRS,
+    np.zeros(0, dtype=np.bool_),
+    _NO_POINTS,
+)
+"""``kernels.clik_step``'s scene arguments when there are no pairs (read only)."""
 _TWO_THIRDS_PI: Final = 2.0 * math.pi / 3.0
 _NEAR_THRESHOLD: Final = 4.0
 """Below ``_NEAR_THRESHOLD epsilon^2`` the 3x3 fast path hands over to LAPACK."""
@@ -730,21 +739,17 @@ class ClikRepulsive:
         if isinstance(scene, DistanceScene) and len(scene):
             seg = scene.segments
             explicit, normals = scene.explicit_normals()
-            status = native.clik_step(
-                kin.J, model.data.J, kin.p, kin.R, task.p_d, task.R_d, task.v_d,
-                task.w_d, self._k, limit, scene.d, scene.d_o, scene.x, scene.t,
-                seg.p0, seg.d_l, seg.link, scene.reference_points,
-                scene.reference_axes, scene.obstacle_speed, explicit, normals,
-                self._scalars, qd, qd_nominal, e, diag,
+            pairs = (
+                scene.d, scene.d_o, scene.x, scene.t, seg.p0, seg.d_l, seg.link,
+                scene.reference_points, scene.reference_axes, scene.obstacle_speed,
+                explicit, normals,
             )  # fmt: skip
         else:
-            status = native.clik_step(
-                kin.J, model.data.J, kin.p, kin.R, task.p_d, task.R_d, task.v_d,
-                task.w_d, self._k, limit, _NO_PAIRS, _NO_PAIRS, _NO_PAIRS,
-                _NO_PAIRS, _NO_POINTS, _NO_POINTS, _NO_LINKS, _NO_POINTS,
-                _NO_POINTS, _NO_PAIRS, _NO_MASK, _NO_POINTS, self._scalars, qd,
-                qd_nominal, e, diag,
-            )  # fmt: skip
+            pairs = _NO_SCENE
+        status = native.clik_step(
+            kin.J, model.data.J, kin.p, kin.R, task.p_d, task.R_d, task.v_d,
+            task.w_d, self._k, limit, *pairs, self._scalars, qd, qd_nominal, e, diag,
+        )  # fmt: skip
         if not status:
             return None
         d_min, a_v, r, scale, nominal_scale, index = diag.tolist()

@@ -434,10 +434,11 @@ def test_compiled_box_pairs_are_coals_distances(
     m = seg.p0.shape[0]
     d, d_o, x = np.zeros((1, m)), np.zeros((1, m)), np.zeros((1, m))
     coal_pairs: dict[int, tuple[Array, Array]] = {}
-    SceneBuilder(MODEL)._box_pairs(
-        box, 0, seg, list(range(m)), d=d, d_o=d_o, x=x, out=coal_pairs
-    )
     rotation = quaternion_matrix(_unit(quaternion))
+    placed = (0, np.array(position), rotation, np.array(half))
+    SceneBuilder(MODEL)._box_pairs(
+        box, placed, seg, list(range(m)), d=d, d_o=d_o, x=x, out=coal_pairs
+    )
     for k in range(m):
         pair = scene[k]
         # coal's GJK stops about 1e-6 m short (the exact value is the sampled
