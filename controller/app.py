@@ -67,6 +67,7 @@ from controller.config import (
     speed_caps,
 )
 from controller.dashboard_client import DashboardClient
+from controller.debug_stream import DebugStream
 from controller.errors import ControllerError, RobotLinkError
 from controller.loop import ControlStep
 from controller.model import RobotModel
@@ -74,7 +75,7 @@ from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
 from controller.policy import CommandKind, CyclePolicy, PolicyParams, task_outcome
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
-from controller.safety import SafetyLayer
+from controller.safety import SafetyLayer, SafetyParams
 from controller.slack_gc import SlackCollector
 from controller.strategies import strategy_class
 from controller.strategies.base import TaskReference
@@ -84,6 +85,7 @@ from protocol.process.realtime import Scheduling, current_scheduling
 from protocol.process.signals import StopEvent, StopFlag, stop_on_signals
 from protocol.process.start_gate import StartGate
 from protocol.rtde import command_channel as cc
+from protocol.wire.keys import SINGLE_ARM, arm_debug_key
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import get_description, with_tool
 from protocol.world.scenario import Scenario
@@ -197,6 +199,8 @@ class _Run:
         """Robot ``timestamp`` at scenario time 0 [s] (re-anchored on reconnect)."""
         self._lost = RobotLinkError("the robot link was lost")
         """Why the last :meth:`_send` failed."""
+        self.debug: DebugStream | None = None
+        """The live view's debug/status stream (None: ``debug_rate_hz`` 0)."""
 
     def _zenoh_config(self) -> zenoh.Config:
         """The session settings (embedded, or the json5 file's) and endpoints."""
@@ -204,7 +208,7 @@ class _Run:
         connect = config.feed_connect
         if connect is None and config.zenoh_config is None:
             connect = DEFAULT_FEED_CONNECT
-        return zenoh_config(connect or (), config.zenoh_config)
+        return zenoh_config(connect or (), config.zenoh_config, config.debug_listen)
 
     def _new_link(self) -> RtdeLink:
         config = self.config
@@ -230,6 +234,8 @@ class _Run:
         )
         if self.arm_link is not None:
             self.arm_link.open()
+        if config.debug_rate_hz > 0:
+            self.debug = self._debug_stream(session)
         self.identity = self._bring_up()
         self.link.connect()
         try:
@@ -255,12 +261,32 @@ class _Run:
             self.link.pause()
             self.link.close()
             subscriber.close()
+            if self.debug is not None:
+                self.debug.close()
             if self.arm_link is not None:
                 # Said stopped only when the arm was brought to rest at the end.
                 self.arm_link.close(stopped=self.stopped_by == "end of scenario")
         return self._summary(subscriber)
 
     # ------------------------------------------------------------ bring-up
+    def _debug_stream(self, session: zenoh.Session) -> DebugStream:
+        config = self.config
+        arm = config.arm or SINGLE_ARM
+        base: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+        if self.arm_link is not None:
+            pose = self.arm_link.arm.base
+            base = (*pose.position, *pose.quaternion)
+        layer = self.safety.params if self.safety is not None else SafetyParams()
+        return DebugStream(
+            session,
+            arm_debug_key(config.cell, arm),
+            arm=arm,
+            rate_hz=config.debug_rate_hz,
+            base=base,
+            d_safe=layer.d_safe,
+            d_influence=layer.d_influence,
+        )
+
     def _bring_up(self) -> RobotIdentity:
         """The dashboard checks before the RTDE link (:mod:`controller.bringup`).
 
@@ -484,6 +510,8 @@ class _Run:
         self.start_position = np.array([float(p0[0]), float(p0[1]), float(p0[2])])
         self.r_start = np.array(model.tcp_rotation(), dtype=np.float64)
         # The collector runs after each send, not wherever it would strike.
+        if self.debug is not None:
+            self.debug.set_plan(self.scenario, self.start_position)
         with self.collector:
             self._cycles(state, subscriber)
         if self.stop.is_set():
@@ -609,6 +637,19 @@ class _Run:
             if config.status_interval_s and time.monotonic() >= next_status:
                 next_status += config.status_interval_s
                 self._status(t)
+            if self.debug is not None:
+                self.debug.after_send(
+                    sent_ns,
+                    t=t,
+                    cycles=self.cycles,
+                    model=model,
+                    policy=policy,
+                    decision=decision,
+                    run_log=self.log,
+                    misses=self.deadline_misses,
+                    duration_s=self.duration_s,
+                    reference=p_d,
+                )
             self.collector.collect()
             previous_ns = state.received_ns
             if sent:
@@ -970,6 +1011,7 @@ class _Run:
                 "kind": self.config.robot_kind,
             },
             "arm_link": None if self.arm_link is None else self.arm_link.summary(),
+            "debug_stream": None if self.debug is None else self.debug.summary(),
             "version": project_version(),
             "config": {TABLE: effective_config(self.config)},
         }

@@ -45,6 +45,8 @@ from protocol.process.config import (
     to_table,
 )
 from protocol.process.realtime import MAX_PRIORITY, cpus_problem
+from protocol.process.zenoh_settings import is_loopback_endpoint
+from protocol.wire.debug import MAX_RATE_HZ as MAX_DEBUG_RATE_HZ
 from protocol.world.robots import check_tool
 
 __all__ = [
@@ -135,6 +137,12 @@ class ControllerConfig:
             100 Hz, the feed's rate; building, validating and converting 8
             capsule obstacles costs a few hundred µs of Python per message
             at each end, too much for every 2 ms cycle on a 2-core machine).
+        debug_rate_hz: The live view's debug/status frames per second
+            (:mod:`controller.debug_stream`; 0 = none, at most 30), built only
+            while a view is subscribed, after the command went out.
+        debug_listen: Loopback zenoh endpoints the controller's session also
+            listens on, so that a view (``swerve view``) can reach its debug
+            stream; empty = reachable only by peers it connects to.
         avoid_arms: Take the other arms' capsules as obstacles; false only
             publishes (the control experiment: the arms may collide).
         safety: Pass every command through the safety layer
@@ -215,6 +223,8 @@ class ControllerConfig:
     arm_listen: tuple[str, ...] = ()
     arm_connect: tuple[str, ...] = ()
     arm_publish_every: int = 5
+    debug_rate_hz: float = 20.0
+    debug_listen: tuple[str, ...] = ()
     avoid_arms: bool = True
     safety: bool = True
     stale_speed_bound: float = 0.25
@@ -306,6 +316,16 @@ class ControllerConfig:
             raise ConfigError(f"{TABLE}.arm", "cell_file and arm go together")
         if self.arm_publish_every < 1:
             raise ConfigError(f"{TABLE}.arm_publish_every", "must be >= 1")
+        if not 0 <= self.debug_rate_hz <= MAX_DEBUG_RATE_HZ:
+            raise ConfigError(
+                f"{TABLE}.debug_rate_hz", f"must be 0 (off) to {MAX_DEBUG_RATE_HZ:g}"
+            )
+        for endpoint in self.debug_listen:
+            if not is_loopback_endpoint(endpoint):
+                raise ConfigError(
+                    f"{TABLE}.debug_listen",
+                    f"a loopback endpoint (like tcp/127.0.0.1:7450): {endpoint!r}",
+                )
         for endpoint in (*self.arm_listen, *self.arm_connect):
             if "/" not in endpoint:
                 raise ConfigError(

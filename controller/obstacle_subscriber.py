@@ -47,7 +47,9 @@ log = logging.getLogger(__name__)
 _LOG_INTERVAL_NS: Final = 1_000_000_000
 
 
-def zenoh_config(connect: Sequence[str], file: str | None = None) -> zenoh.Config:
+def zenoh_config(
+    connect: Sequence[str], file: str | None = None, listen: Sequence[str] = ()
+) -> zenoh.Config:
     """The controller's zenoh configuration.
 
     Args:
@@ -56,6 +58,8 @@ def zenoh_config(connect: Sequence[str], file: str | None = None) -> zenoh.Confi
             peer that only connects to the feed,
             :mod:`protocol.process.zenoh_settings`); its connect endpoints are
             replaced by ``connect`` when given.
+        listen: Endpoints to listen on as well, for the live view
+            (``debug_listen``); a taken port then fails the session's opening.
 
     Raises:
         ControllerError: The file cannot be loaded or zenoh refuses a value.
@@ -69,6 +73,9 @@ def zenoh_config(connect: Sequence[str], file: str | None = None) -> zenoh.Confi
         except (zenoh.ZError, OSError, ValueError) as exc:
             raise ControllerError(f"cannot load zenoh config {file}: {exc}") from None
         settings = {"connect/endpoints": list(connect)} if connect else {}
+    if listen:
+        settings["listen/endpoints"] = list(listen)
+        settings["listen/exit_on_failure"] = True
     for key, value in settings.items():
         try:
             config.insert_json5(key, json.dumps(value))

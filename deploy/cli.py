@@ -45,6 +45,7 @@ COMMANDS: Final = {
     "stallprobe": Command("deploy.stallprobe", "how late this machine wakes"),
     "certs": Command("deploy.zenoh_secure", "certificates and zenoh TLS configs"),
     "router": Command("deploy.router", "a zenoh router for a cell across machines"),
+    "view": Command("viewer.cli", "the live 3D view in the browser of a running cell"),
 }
 """The subcommands by name, in the order ``swerve --help`` lists them."""
 

@@ -78,6 +78,9 @@ class RunOptions:
         proxy_args: Put :mod:`deploy.faultproxy` between controller and
             emulator with these extra flags (e.g. ``("--delay-ms", "2")``);
             None = the controller talks to the emulator directly.
+        view: Start the live view (:mod:`viewer`) beside the run, on
+            ``view_port``.
+        view_port: The view's page port (0: a free one).
     """
 
     scenario: str = "case2"
@@ -93,6 +96,8 @@ class RunOptions:
     feed_args: tuple[str, ...] = ()
     plots: bool = True
     proxy_args: tuple[str, ...] | None = None
+    view: bool = False
+    view_port: int = 8080
 
 
 @dataclass
@@ -423,6 +428,10 @@ def launch(
     run_dir.mkdir(parents=True, exist_ok=True)
     host = options.host
     feed_endpoint = f"tcp/{host}:{_free_port(host)}"
+    # The controller's session listens here too, so a view can attach to any
+    # run (``swerve view`` reads endpoints.json); nothing is sent without one.
+    debug_endpoint = f"tcp/{host}:{_free_port(host)}"
+    write_endpoints(run_dir, feed=feed_endpoint, debug=[debug_endpoint])
     status = _StatusLine(status_stream)
     scenario_arg = scenario.source_path or options.scenario
     processes: list[_Process] = []
@@ -515,6 +524,8 @@ def launch(
             FROM_STDIN,
             "--out",
             str(run_dir),
+            "--set",
+            f'debug_listen=["{debug_endpoint}"]',
         ]
         if options.transport == "udp":
             controller_args += ["--udp-port", str(robot_port)]
@@ -527,6 +538,16 @@ def launch(
             status,
         )
         processes.append(controller)
+        if options.view:
+            view, url = start_view(
+                [feed_endpoint, debug_endpoint],
+                run_dir,
+                host=host,
+                port=options.view_port,
+            )
+            processes.append(view)
+            status_stream.write(f"the live view: open {url} in a browser\n")
+            status_stream.flush()
         start_at_ns = open_gate(processes, [controller])
         if scenario.feed_freeze is not None:
             freeze = _FeedFreeze(feed.proc, start_at_ns, *scenario.feed_freeze)
@@ -583,6 +604,52 @@ def launch(
     if options.out is None:
         link_latest(run_dir, Path(options.runs_root))
     return summary
+
+
+def write_endpoints(
+    run_dir: Path, *, feed: str, debug: Sequence[str], cell: str = "default"
+) -> Path:
+    """``run_dir/endpoints.json``: where ``swerve view`` finds a running cell."""
+    path = run_dir / "endpoints.json"
+    doc = {"feed": feed, "debug": list(debug), "cell": cell}
+    path.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    return path
+
+
+def start_view(
+    connect: Sequence[str],
+    run_dir: Path,
+    *,
+    host: str,
+    port: int,
+    cell: str = "default",
+) -> tuple[_Process, str]:
+    """Start the live view (``python -m viewer``) and wait until it serves.
+
+    Its log is ``run_dir/view.log`` and what it drew ``view_summary.json``.
+
+    Returns:
+        The process and the page's address.
+    """
+    view = _start(
+        "view",
+        [
+            "viewer",
+            *(x for endpoint in connect for x in ("--connect", endpoint)),
+            "--cell",
+            cell,
+            "--host",
+            host,
+            "--port",
+            str(port if port else _free_port(host)),
+            "--summary",
+            str(run_dir / "view_summary.json"),
+        ],
+        run_dir / "view.log",
+        None,
+    )
+    line = _wait_ready(view)
+    return view, line.split("live view on ", 1)[-1].split(" ", 1)[0]
 
 
 def _merge(run_dir: Path) -> dict[str, Any]:

@@ -21,6 +21,7 @@ examples:
   python -m deploy --scenario my_cell.toml --transport udp --duration 20
   python -m deploy --controller-set stale_after_s=0.05 --out /tmp/run1
   python -m deploy --strategy null_space --strategy-set k_ca=8
+  python -m deploy --view --duration 60             # with the live view on :8080
 
 Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
 path.png and each process's log; runs/latest points at the newest run.
@@ -80,6 +81,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="pin the emulator and the controller to one CPU each (the first two "
         "this process may use); the feed stays where the kernel puts it",
     )
+    p.add_argument(
+        "--view",
+        action="store_true",
+        help="serve the live 3D view beside the run (open the printed address; "
+        "`swerve view` attaches to a run started without it)",
+    )
+    p.add_argument(
+        "--view-port", type=int, default=8080, help="the view's page port (0: any)"
+    )
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
@@ -117,6 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         emulator_args=(*shared, *pinned["emulator"], *sets(args.emulator_set)),
         feed_args=shared + sets(args.feed_set),
         plots=not args.no_plots,
+        view=args.view,
+        view_port=args.view_port,
     )
     try:
         summary = launch(options)

@@ -11,7 +11,10 @@ from typing import Final
 
 __all__ = [
     "DEFAULT_CELL",
+    "SINGLE_ARM",
     "arm_capsules_key",
+    "arm_debug_key",
+    "arm_debug_selector",
     "arm_truth_key",
     "describe_key",
     "feed_liveliness_key",
@@ -20,6 +23,8 @@ __all__ = [
 
 DEFAULT_CELL: Final = "default"
 _PREFIX: Final = "swerve"
+SINGLE_ARM: Final = "arm"
+"""The arm name of a controller outside a cell (in debug keys)."""
 
 
 def _check(cell: str) -> str:
@@ -66,3 +71,19 @@ def arm_truth_key(cell: str, arm: str) -> str:
     kinematics; the other emulators of the cell take it as ground truth.
     """
     return f"{_PREFIX}/{_check(cell)}/arms/{_check_arm(arm)}/truth"
+
+
+def arm_debug_key(cell: str, arm: str) -> str:
+    """Where an arm's controller publishes its debug/status frames.
+
+    The payload is a :class:`protocol.wire.debug.DebugFrame` at a low rate
+    (at most :data:`protocol.wire.debug.MAX_RATE_HZ`); the live view subscribes
+    to ``swerve/<cell>/arms/*/debug``. A controller outside a cell uses the arm
+    name :data:`SINGLE_ARM`.
+    """
+    return f"{_PREFIX}/{_check(cell)}/arms/{_check_arm(arm)}/debug"
+
+
+def arm_debug_selector(cell: str = DEFAULT_CELL) -> str:
+    """Every arm's debug frames of ``cell`` (a key expression for subscribers)."""
+    return f"{_PREFIX}/{_check(cell)}/arms/*/debug"

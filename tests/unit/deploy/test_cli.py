@@ -24,6 +24,7 @@ EXPECTED = {
     "stallprobe": "deploy.stallprobe",
     "certs": "deploy.zenoh_secure",
     "router": "deploy.router",
+    "view": "viewer.cli",
 }
 
 
