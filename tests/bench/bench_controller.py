@@ -11,7 +11,8 @@ QP running every cycle). Cycle: :meth:`CyclePolicy.cycle` on the 8-sphere
 scene, with the layer (obstacle and self rows, filter, guard) and without it
 (``--safety off``: step and guard), so the difference is what the layer costs
 in the loop. Loop: the three processes on loopback with the ``moving_crowd``
-scenario, from the launcher's summary.
+scenario, from the launcher's summary. Live view: the same loop without and
+with the viewer attached (rounds interleaved), and the change in compute p50.
 """
 
 from __future__ import annotations
@@ -128,7 +129,7 @@ def bench_cycle(calls: int, mode: str, strategy: str) -> dict[str, Any]:
     return out
 
 
-def bench_loop(seconds: float, mode: str) -> dict[str, Any]:
+def bench_loop(seconds: float, mode: str, *, view: bool = False) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="swerve-bench-") as tmp:
         summary = launch(
             RunOptions(
@@ -137,9 +138,13 @@ def bench_loop(seconds: float, mode: str) -> dict[str, Any]:
                 duration_s=seconds,
                 out=tmp,
                 plots=False,
+                view=view,
+                view_port=0,
             ),
             status_stream=sys.stderr,
         )
+        drawn = Path(tmp) / "view_summary.json"
+        view_frames = json.loads(drawn.read_text())["frames"] if drawn.exists() else 0
     keys = (
         "loop_hz_mean",
         "period_us",
@@ -155,8 +160,51 @@ def bench_loop(seconds: float, mode: str) -> dict[str, Any]:
         "stale_cycles",
         "duration_s",
         "cycles",
+        "debug_stream",
     )
-    return {k: summary.get(k) for k in keys}
+    return {**{k: summary.get(k) for k in keys}, "view_frames_drawn": view_frames}
+
+
+def bench_view_cost(seconds: float, mode: str, rounds: int) -> dict[str, Any]:
+    """The loop without and with a live view attached, rounds interleaved.
+
+    The view is the viewer process subscribed to the controller's debug
+    stream (20 Hz frames built after the send), without a browser: a browser
+    rendering WebGL on the CPU competes for this machine's two cores, which
+    is the browser's cost, not the stream's (docs/live-view.md).
+    """
+    runs: dict[str, list[dict[str, Any]]] = {"without": [], "with": []}
+    for r in range(rounds):
+        for label in ("without", "with") if r % 2 == 0 else ("with", "without"):
+            print(f"  round {r + 1}, {label} a view, {seconds:g} s ...", flush=True)
+            runs[label].append(bench_loop(seconds, mode, view=label == "with"))
+
+    def figure(label: str, key: str, stat: str) -> float:
+        return float(np.median([run[key][stat] for run in runs[label]]))
+
+    table = {
+        label: {
+            "compute_p50_us": figure(label, "compute_us", "p50"),
+            "compute_p99_us": figure(label, "compute_us", "p99"),
+            "latency_p50_us": figure(label, "latency_us", "p50"),
+            "latency_p99_us": figure(label, "latency_us", "p99"),
+            "late_commands": float(
+                np.median([run["late_commands"] for run in runs[label]])
+            ),
+        }
+        for label in runs
+    }
+    frames = [run["debug_stream"] for run in runs["with"]]
+    cost = table["with"]["compute_p50_us"] / table["without"]["compute_p50_us"] - 1.0
+    return {
+        "rounds": rounds,
+        "seconds": seconds,
+        "median_of_rounds": table,
+        "compute_p50_change": cost,
+        "debug_frames": [f["frames"] if f else 0 for f in frames],
+        "debug_build_us_p50": [f["build_us_p50"] if f else None for f in frames],
+        "runs": runs,
+    }
 
 
 def main() -> int:
@@ -170,6 +218,14 @@ def main() -> int:
         help="comma list of strategies for the step timing, or 'all' (one run: "
         "compare them within it)",
     )
+    parser.add_argument(
+        "--view-seconds",
+        type=float,
+        default=30.0,
+        help="length of each loop run without and with a live view attached "
+        "(0: skip that part)",
+    )
+    parser.add_argument("--view-rounds", type=int, default=2)
     parser.add_argument("--out", default="bench-results/controller.json")
     args = parser.parse_args()
     names = sorted(REGISTRY) if args.strategies == "all" else args.strategies.split(",")
@@ -202,11 +258,31 @@ def main() -> int:
         loop = bench_loop(args.loop_seconds, args.mode)
         for k, v in loop.items():
             print(f"  {k}: {v}")
+    view: dict[str, Any] = {}
+    if args.view_seconds > 0:
+        print(
+            f"the live view's cost to the loop, moving_crowd, {args.view_rounds} "
+            f"rounds of {args.view_seconds:g} s without and with a view:",
+            flush=True,
+        )
+        view = bench_view_cost(args.view_seconds, args.mode, args.view_rounds)
+        for label, row in view["median_of_rounds"].items():
+            print(
+                f"  {label:7s} a view: compute p50 {row['compute_p50_us']:6.0f} "
+                f"p99 {row['compute_p99_us']:6.0f} µs, latency p50 "
+                f"{row['latency_p50_us']:6.0f} p99 {row['latency_p99_us']:6.0f} µs, "
+                f"late {row['late_commands']:.0f}"
+            )
+        print(
+            f"  compute p50 change with a view: {view['compute_p50_change']:+.1%}; "
+            f"frames {view['debug_frames']}, build p50 {view['debug_build_us_p50']} µs"
+        )
     result = {
         "step_vs_obstacles": step,
         "safety_layer": layer,
         "cycle": cycle,
         "loop": loop,
+        "live_view": view,
         "mode": args.mode,
     }
     out = Path(args.out)
