@@ -59,6 +59,8 @@ from deploy.launcher import (
     _wait_ready,
     emulator_command,
     open_gate,
+    start_view,
+    write_endpoints,
 )
 from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.process.start_gate import FROM_STDIN
@@ -96,6 +98,8 @@ class CellOptions:
         host: Loopback address of every process.
         controller_args: Extra flags for every controller (``--set k=v``).
         emulator_args: Extra flags for every emulator.
+        view: Start the live view beside the cell, on ``view_port``.
+        view_port: The view's page port (0: a free one).
     """
 
     cell: str = "two_arm_cell"
@@ -108,6 +112,8 @@ class CellOptions:
     host: str = "127.0.0.1"
     controller_args: tuple[str, ...] = ()
     emulator_args: tuple[str, ...] = ()
+    view: bool = False
+    view_port: int = 8080
 
 
 class _Status:
@@ -145,6 +151,16 @@ def run_cell(
     feed_endpoint = f"tcp/{host}:{_free_port(host)}"
     arm_endpoints = {a.name: f"tcp/{host}:{_free_port(host)}" for a in cell.arms}
     truth_endpoints = {a.name: f"tcp/{host}:{_free_port(host)}" for a in cell.arms}
+    # Each controller's session listens here too (its debug stream), and the
+    # emulators' truth sessions publish the true capsules: a view connects to
+    # all of them (``swerve view --run`` reads endpoints.json).
+    debug_endpoints = {a.name: f"tcp/{host}:{_free_port(host)}" for a in cell.arms}
+    write_endpoints(
+        run_dir,
+        feed=feed_endpoint,
+        debug=[*debug_endpoints.values(), *truth_endpoints.values()],
+        cell=cell.name,
+    )
     processes: list[_Process] = []
     controllers: dict[str, _Process] = {}
     summary: dict[str, Any] = {
@@ -240,6 +256,8 @@ def run_cell(
                 str(arm_dir),
                 "--set",
                 f"settle_s={SETTLE_S}",
+                "--set",
+                f'debug_listen=["{debug_endpoints[arm.name]}"]',
                 *common,
             ]
             if not options.avoid_arms:
@@ -254,6 +272,17 @@ def run_cell(
             )
             processes.append(controller)
             controllers[arm.name] = controller
+        if options.view:
+            view, url = start_view(
+                [feed_endpoint, *debug_endpoints.values(), *truth_endpoints.values()],
+                run_dir,
+                host=host,
+                port=options.view_port,
+                cell=cell.name,
+            )
+            processes.append(view)
+            status_stream.write(f"the live view: open {url} in a browser\n")
+            status_stream.flush()
         start_at_ns = open_gate(processes, list(controllers.values()))
         for name, controller in controllers.items():
             exit_codes[f"controller-{name}"] = controller.proc.wait()
@@ -383,6 +412,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="--set for every emulator (repeatable)",
     )
+    p.add_argument(
+        "--view", action="store_true", help="serve the live 3D view beside the cell"
+    )
+    p.add_argument(
+        "--view-port", type=int, default=8080, help="the view's page port (0: any)"
+    )
     p.add_argument("--log-level", default="INFO")
     args = p.parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
@@ -396,6 +431,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs_root=args.runs_root,
         controller_args=tuple(x for kv in args.controller_set for x in ("--set", kv)),
         emulator_args=tuple(x for kv in args.emulator_set for x in ("--set", kv)),
+        view=args.view,
+        view_port=args.view_port,
     )
     try:
         summary = run_cell(options)
