@@ -15,7 +15,8 @@ The robot's state stream is the clock. Each cycle:
    arm clear of the obstacles extrapolated from their last scene; a task held
    without progress is reported blocked and held still. The command goes out
    echoing the state's ``state_seq``, the policy's events go to the log, and
-   the cycle is recorded in the :class:`CycleLog`.
+   the cycle is recorded in the :class:`CycleLog` and, as it runs, in the
+   MCAP recording (:mod:`controller.recording`).
 
 When the robot link breaks (closed, or silent for the link's 1 s timeout) the
 robot's own watchdog stops the arm, and the controller reconnects for up to
@@ -72,6 +73,8 @@ from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
 from controller.policy import CommandKind, CyclePolicy, PolicyParams, task_outcome
+from controller.recording import FILE_NAME as RECORDING_FILE
+from controller.recording import Recorder
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
 from controller.safety import SafetyLayer
@@ -121,6 +124,8 @@ _ENDS_A_WAIT: Final = frozenset({Halt.PROGRAM_STOPPED, Halt.PROGRAM_REPLACED})
 """Halts that end the run even with ``on_robot_stop = wait``: a person stopped
 the program, or another program took the robot; neither is undone by uploading
 ours again."""
+RECORD_INFLUENCE_M: Final = 0.3
+"""Without the safety layer, the recording lists the pairs closer than this [m]."""
 NO_OBSTACLE_CLEARANCE: Final = 1e8
 """Clearance register values above this mean "no obstacle" (the emulator writes 1e9)."""
 
@@ -182,6 +187,8 @@ class _Run:
         self._accel_max = max(self.qdd_max)
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
+        self.recorder: Recorder | None = None
+        """The MCAP recording (``record`` and an ``out_dir``), opened at the start."""
         self.deadline_misses = 0
         self.collector = SlackCollector()
         self.cycles = 0
@@ -483,11 +490,45 @@ class _Run:
         p0 = model.tcp_position()
         self.start_position = np.array([float(p0[0]), float(p0[1]), float(p0[2])])
         self.r_start = np.array(model.tcp_rotation(), dtype=np.float64)
-        # The collector runs after each send, not wherever it would strike.
-        with self.collector:
-            self._cycles(state, subscriber)
+        self.recorder = self._open_recording()
+        try:
+            # The collector runs after each send, not wherever it would strike.
+            with self.collector:
+                self._cycles(state, subscriber)
+        finally:
+            if self.recorder is not None:
+                self.recorder.close()
         if self.stop.is_set():
             self.stopped_by = "signal"
+
+    def _open_recording(self) -> Recorder | None:
+        """The run's MCAP recorder in ``out_dir`` (None: ``record`` off, or nowhere)."""
+        config = self.config
+        if not config.record or not config.out_dir:
+            return None
+        out = Path(config.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        desc = self.description
+        return Recorder(
+            out / RECORDING_FILE,
+            dof=desc.dof,
+            capsule_names=self.model.capsule_names,
+            influence_m=self.safety.d_influence
+            if self.safety is not None
+            else RECORD_INFLUENCE_M,
+            metadata={
+                "scenario": self.scenario.name,
+                "strategy": config.strategy,
+                "mode": str(config.mode.value),
+                "robot": self.scenario.robot,
+                "joint_names": json.dumps(list(desc.joint_names)),
+                "capsule_names": json.dumps(list(self.model.capsule_names)),
+                "frequency_hz": repr(config.frequency_hz),
+                "frame_id": "base",
+                "version": project_version(),
+                "config": json.dumps(effective_config(config), sort_keys=True),
+            },
+        )
 
     def _cycles(self, state: RobotState, subscriber: ObstacleSubscriber) -> None:
         """The control cycles from ``state`` until the end or a stop (:meth:`_loop`)."""
@@ -509,6 +550,7 @@ class _Run:
         policy.reset(state.qd)
         ground_truth = self.ground_truth
         next_status = time.monotonic() + config.status_interval_s
+        recorder = self.recorder
         next_resubscribe_ns = time.monotonic_ns() + resubscribe_ns
         t = 0.0
         while not self.stop.is_set():
@@ -605,10 +647,24 @@ class _Run:
                 filtered=float(filtered),
                 blocked=float(decision.blocked),
             )
+            if recorder is not None:
+                began_ns = time.perf_counter_ns()
+                recorder.cycle(
+                    self.log,
+                    t + self._t0,
+                    decision,
+                    obstacles,
+                    self.step.last_scene,
+                )
+                self.log.set_last(
+                    "record_us", (time.perf_counter_ns() - began_ns) / 1e3
+                )
             self.cycles += 1
             if config.status_interval_s and time.monotonic() >= next_status:
                 next_status += config.status_interval_s
-                self._status(t)
+                numbers = self._status(t)
+                if recorder is not None:
+                    recorder.status(numbers, time.time_ns(), t + self._t0)
             self.collector.collect()
             previous_ns = state.received_ns
             if sent:
@@ -830,7 +886,8 @@ class _Run:
         )
         return state
 
-    def _status(self, t: float) -> None:
+    def _status(self, t: float) -> dict[str, Any]:
+        """Log the status line; its numbers (``swerve.Status`` of the recording)."""
         v = self.log.view()
         recent = slice(max(0, self.log.rows - 500), self.log.rows)
         period = v["period_us"][recent]
@@ -851,6 +908,16 @@ class _Run:
             self.policy.stale_cycles,
             ", BLOCKED" if self.policy.blocked.blocked else "",
         )
+        return {
+            "t": t,
+            "duration_s": self.duration_s,
+            "loop_hz": hz,
+            "latency_p99_us": lat,
+            "clearance_min_m": float(finite.min()) if finite.size else None,
+            "deadline_misses": self.deadline_misses,
+            "stale_cycles": self.policy.stale_cycles,
+            "blocked": self.policy.blocked.blocked,
+        }
 
     def _bring_to_rest(self) -> None:
         """STOP commands until the arm is at rest (bounded), whatever happened."""
@@ -925,6 +992,13 @@ class _Run:
             "loop_hz_mean": 1e6 / mean_period if mean_period else None,
             "period_us": stats(period),
             "compute_us": stats(v["compute_us"]),
+            "record_us": stats(v["record_us"]),
+            "recording": None
+            if self.recorder is None
+            else {
+                "file": RECORDING_FILE,
+                "dropped_chunks": self.recorder.dropped_chunks,
+            },
             "obstacle_age_us": stats(v["obstacle_age_us"]),
             "reported_latency_us": stats(v["latency_us"]),
             "deadline_misses": self.deadline_misses,

@@ -107,6 +107,10 @@ class ControllerConfig:
         settle_s: After the task ends, keep controlling this long [s].
         out_dir: Where the per-cycle log and summary go; None = nowhere.
         status_interval_s: Period of the status line [s]; 0 = none.
+        record: Also write the run as it goes to ``<out_dir>/recording.mcap``
+            (:mod:`controller.recording`, ``docs/recording.md``): joint
+            states and commands every cycle, obstacles, pair distances, the
+            safety layer's interventions, the status; false writes none.
         reconnect_timeout_s: After the robot link is lost (closed, silent for
             1 s), keep trying to reconnect this long before giving up [s];
             0 = give up at once. The robot's watchdog stops the arm meanwhile.
@@ -205,6 +209,7 @@ class ControllerConfig:
     settle_s: float = 1.0
     out_dir: str | None = None
     status_interval_s: float = 1.0
+    record: bool = True
     reconnect_timeout_s: float = 10.0
     resubscribe_after_s: float = 2.0
     receive_spin_us: int = 0

@@ -27,7 +27,13 @@ column                        shape    meaning
 ``filtered``                  (N,)     1 when the safety layer changed the command
 ``blocked``                   (N,)     1 while the task was held as blocked
 ``wall_s``                    (N,)     wall clock when the command went out [s, epoch]
+``record_us``                 (N,)     recording the cycle to the MCAP [µs] (nan: off)
 ============================  =======  ==========================================
+
+The run's MCAP recording (``recording.mcap``, :mod:`controller.recording`,
+``docs/recording.md``) carries the same rows as JSON messages, written as the
+run goes (this log is saved only at the end), with the obstacles, the pair
+distances, the safety layer's interventions and the status besides.
 """
 
 from __future__ import annotations
@@ -62,6 +68,7 @@ COLUMNS: Final = {
     "filtered": 1,
     "blocked": 1,
     "wall_s": 1,
+    "record_us": 1,
 }
 """Column name → width (-1: one per joint)."""
 
@@ -94,6 +101,11 @@ class CycleLog:
         for name, value in row.items():
             cols[name][i] = value
         self.rows = i + 1
+
+    def set_last(self, name: str, value: float) -> None:
+        """Set one column of the last recorded row (none yet: nothing)."""
+        if self.rows:
+            self.columns[name][self.rows - 1] = value
 
     def view(self) -> dict[str, np.ndarray[Any, np.dtype[np.float64]]]:
         """The recorded rows of every column."""
