@@ -497,7 +497,10 @@ class _Run:
                 self._cycles(state, subscriber)
         finally:
             if self.recorder is not None:
-                self.recorder.close()
+                try:
+                    self.recorder.close()
+                except OSError as exc:
+                    log.error("could not finish the recording: %s", exc)
         if self.stop.is_set():
             self.stopped_by = "signal"
 
@@ -649,16 +652,21 @@ class _Run:
             )
             if recorder is not None:
                 began_ns = time.perf_counter_ns()
-                recorder.cycle(
-                    self.log,
-                    t + self._t0,
-                    decision,
-                    obstacles,
-                    self.step.last_scene,
-                )
-                self.log.set_last(
-                    "record_us", (time.perf_counter_ns() - began_ns) / 1e3
-                )
+                try:
+                    recorder.cycle(
+                        self.log,
+                        t + self._t0,
+                        decision,
+                        obstacles,
+                        self.step.last_scene,
+                    )
+                except Exception:  # a recording is not worth the run
+                    log.exception("recording failed: the run goes on without it")
+                    recorder = None
+                else:
+                    self.log.set_last(
+                        "record_us", (time.perf_counter_ns() - began_ns) / 1e3
+                    )
             self.cycles += 1
             if config.status_interval_s and time.monotonic() >= next_status:
                 next_status += config.status_interval_s
@@ -998,6 +1006,7 @@ class _Run:
             else {
                 "file": RECORDING_FILE,
                 "dropped_chunks": self.recorder.dropped_chunks,
+                "error": self.recorder.error,
             },
             "obstacle_age_us": stats(v["obstacle_age_us"]),
             "reported_latency_us": stats(v["latency_us"]),

@@ -544,6 +544,11 @@ class Recorder:
         """Chunks the writer thread could not take (it was behind)."""
         return self._file.dropped_chunks
 
+    @property
+    def error(self) -> str | None:
+        """Why the writer thread stopped writing (a disk error), if it did."""
+        return None if self._file.error is None else str(self._file.error)
+
     # ------------------------------------------------------------ per cycle
     def cycle(
         self,

@@ -73,7 +73,7 @@ def test_the_recording_holds_the_cycles_and_the_obstacles(tmp_path: Path) -> Non
     assert sphere["spheres"] and sphere["arrows"]
     assert counts.get("/swerve/pairs", 0) > 0
     assert counts.get("/swerve/status", 0) >= 2
-    assert s["recording"] == {"file": FILE_NAME, "dropped_chunks": 0}
+    assert s["recording"] == {"file": FILE_NAME, "dropped_chunks": 0, "error": None}
 
 
 def test_a_killed_controller_leaves_a_recording_up_to_the_last_second(

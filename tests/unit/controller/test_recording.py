@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -12,6 +14,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+from controller.mcap_file import McapFile
 from controller.policy import CommandKind, CycleDecision
 from controller.recording import SCHEMAS, TOPICS, Recorder, read_recording
 from controller.runlog import CycleLog
@@ -225,15 +228,55 @@ def test_a_file_cut_short_reads_up_to_its_last_chunk(tmp_path: Path) -> None:
         summary = make_reader(fh).get_summary()
     assert summary is not None
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    assert len(chunks) >= 5
-    # Cut in the middle of the fourth chunk: the first three read back.
-    fourth = chunks[3]
+    # (Flushed every 5 cycles in a tight loop, the writer thread may drop
+    # some: a chunk lost whole, never a torn one.)
+    assert len(chunks) >= 2
+    # Cut in the middle of the last chunk: the ones before read back.
+    last = chunks[-1]
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: fourth.chunk_start_offset + fourth.chunk_length // 2])
+    cut.write_bytes(data[: last.chunk_start_offset + last.chunk_length // 2])
     joints = [m for topic, *_, m in read_recording(cut) if topic.endswith("states")]
     in_three = sum(
         1
         for topic, log_ns, *_ in read_recording(path)
-        if topic.endswith("states") and log_ns <= chunks[2].message_end_time
+        if topic.endswith("states") and log_ns <= chunks[-2].message_end_time
     )
     assert len(joints) == in_three > 0
+
+
+class _GatedFile(io.FileIO):
+    """A file whose writes wait for ``gate`` once ``hold`` is set."""
+
+    def __init__(self, path: Path, gate: threading.Event) -> None:
+        super().__init__(path, "wb")
+        self.gate = gate
+        self.hold = False
+
+    def write(self, data: Any) -> int:
+        if self.hold:
+            self.gate.wait(10.0)
+        return super().write(data)
+
+
+def test_a_writer_behind_drops_whole_chunks_and_counts_them(tmp_path: Path) -> None:
+    gate = threading.Event()
+    path = tmp_path / "slow.mcap"
+    stream = _GatedFile(path, gate)
+    file = McapFile(stream)
+    channel = file.add_channel("/x", "json", file.add_schema("x", "jsonschema", b"{}"))
+    file.start()
+    stream.hold = True  # the disk stalls: the writer thread waits in write
+    for k in range(10):
+        file.add(channel, k + 1, k + 1, b"{}")
+        file.flush()  # never waits
+    # One chunk in the thread's hands (or about to be), four queued.
+    assert file.dropped_chunks in {5, 6}
+    gate.set()
+    file.close()
+    written = [m for topic, *_, m in read_recording(path) if topic == "/x"]
+    assert len(written) == 10 - file.dropped_chunks
+    with open(path, "rb") as fh:
+        summary = make_reader(fh).get_summary()
+    assert summary is not None
+    assert summary.statistics is not None
+    assert summary.statistics.message_count == len(written)
