@@ -243,6 +243,8 @@ class _Run:
             state = self.link.start(replace_program=config.replace_program)
             state = self._at_start_pose(state)
             self._prepare(state)
+            # Before the newest state: opening costs a few ms.
+            self.recorder = self._open_recording()
             # The set-up took ~0.2 s: hold still from the newest state on.
             state = self.link.receive_state()
             # Everything allocated so far lives for the whole run: keep it out
@@ -265,6 +267,11 @@ class _Run:
             if self.arm_link is not None:
                 # Said stopped only when the arm was brought to rest at the end.
                 self.arm_link.close(stopped=self.stopped_by == "end of scenario")
+            if self.recorder is not None:
+                try:
+                    self.recorder.close()  # its summary and index
+                except OSError as exc:
+                    log.error("could not finish the recording: %s", exc)
         return self._summary(subscriber)
 
     # ------------------------------------------------------------ bring-up
@@ -490,17 +497,9 @@ class _Run:
         p0 = model.tcp_position()
         self.start_position = np.array([float(p0[0]), float(p0[1]), float(p0[2])])
         self.r_start = np.array(model.tcp_rotation(), dtype=np.float64)
-        self.recorder = self._open_recording()
-        try:
-            # The collector runs after each send, not wherever it would strike.
-            with self.collector:
-                self._cycles(state, subscriber)
-        finally:
-            if self.recorder is not None:
-                try:
-                    self.recorder.close()
-                except OSError as exc:
-                    log.error("could not finish the recording: %s", exc)
+        # The collector runs after each send, not wherever it would strike.
+        with self.collector:
+            self._cycles(state, subscriber)
         if self.stop.is_set():
             self.stopped_by = "signal"
 
@@ -510,7 +509,16 @@ class _Run:
         if not config.record or not config.out_dir:
             return None
         out = Path(config.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            return self._new_recorder(out)
+        except OSError as exc:
+            log.error("no recording: %s", exc)  # the run goes on without one
+            return None
+
+    def _new_recorder(self, out: Path) -> Recorder:
+        """A recorder of ``out/recording.mcap``, the run's facts in its metadata."""
+        config = self.config
         desc = self.description
         return Recorder(
             out / RECORDING_FILE,
