@@ -22,8 +22,9 @@ examples:
   python -m deploy --controller-set stale_after_s=0.05 --out /tmp/run1
   python -m deploy --strategy null_space --strategy-set k_ca=8
 
-Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
-path.png and each process's log; runs/latest points at the newest run.
+Writes <run>/summary.json, cycles.npz (per-cycle log), recording.mcap (the run
+for Foxglove or PlotJuggler, docs/recording.md), joints.png, distance.png, path.png
+and each process's log; runs/latest points at the newest run.
 """
 
 
