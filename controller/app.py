@@ -15,7 +15,8 @@ The robot's state stream is the clock. Each cycle:
    arm clear of the obstacles extrapolated from their last scene; a task held
    without progress is reported blocked and held still. The command goes out
    echoing the state's ``state_seq``, the policy's events go to the log, and
-   the cycle is recorded in the :class:`CycleLog`.
+   the cycle is recorded in the :class:`CycleLog` and, as it runs, in the
+   MCAP recording (:mod:`controller.recording`).
 
 When the robot link breaks (closed, or silent for the link's 1 s timeout) the
 robot's own watchdog stops the arm, and the controller reconnects for up to
@@ -73,6 +74,8 @@ from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.obstacle_subscriber import ObstacleSubscriber, zenoh_config
 from controller.policy import CommandKind, CyclePolicy, PolicyParams, task_outcome
+from controller.recording import FILE_NAME as RECORDING_FILE
+from controller.recording import Recorder
 from controller.rtde_link import RobotState, RtdeLink
 from controller.runlog import CycleLog, stats
 from controller.safety import SafetyLayer, SafetyParams
@@ -123,6 +126,8 @@ _ENDS_A_WAIT: Final = frozenset({Halt.PROGRAM_STOPPED, Halt.PROGRAM_REPLACED})
 """Halts that end the run even with ``on_robot_stop = wait``: a person stopped
 the program, or another program took the robot; neither is undone by uploading
 ours again."""
+RECORD_INFLUENCE_M: Final = 0.3
+"""Without the safety layer, the recording lists the pairs closer than this [m]."""
 NO_OBSTACLE_CLEARANCE: Final = 1e8
 """Clearance register values above this mean "no obstacle" (the emulator writes 1e9)."""
 
@@ -184,6 +189,8 @@ class _Run:
         self._accel_max = max(self.qdd_max)
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
+        self.recorder: Recorder | None = None
+        """The MCAP recording (``record`` and an ``out_dir``), opened at the start."""
         self.deadline_misses = 0
         self.collector = SlackCollector()
         self.cycles = 0
@@ -242,6 +249,8 @@ class _Run:
             state = self.link.start(replace_program=config.replace_program)
             state = self._at_start_pose(state)
             self._prepare(state)
+            # Before the newest state: opening costs a few ms.
+            self.recorder = self._open_recording()
             # The set-up took ~0.2 s: hold still from the newest state on.
             state = self.link.receive_state()
             # Everything allocated so far lives for the whole run: keep it out
@@ -266,6 +275,11 @@ class _Run:
             if self.arm_link is not None:
                 # Said stopped only when the arm was brought to rest at the end.
                 self.arm_link.close(stopped=self.stopped_by == "end of scenario")
+            if self.recorder is not None:
+                try:
+                    self.recorder.close()  # its summary and index
+                except OSError as exc:
+                    log.error("could not finish the recording: %s", exc)
         return self._summary(subscriber)
 
     # ------------------------------------------------------------ bring-up
@@ -517,6 +531,44 @@ class _Run:
         if self.stop.is_set():
             self.stopped_by = "signal"
 
+    def _open_recording(self) -> Recorder | None:
+        """The run's MCAP recorder in ``out_dir`` (None: ``record`` off, or nowhere)."""
+        config = self.config
+        if not config.record or not config.out_dir:
+            return None
+        out = Path(config.out_dir)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            return self._new_recorder(out)
+        except OSError as exc:
+            log.error("no recording: %s", exc)  # the run goes on without one
+            return None
+
+    def _new_recorder(self, out: Path) -> Recorder:
+        """A recorder of ``out/recording.mcap``, the run's facts in its metadata."""
+        config = self.config
+        desc = self.description
+        return Recorder(
+            out / RECORDING_FILE,
+            dof=desc.dof,
+            capsule_names=self.model.capsule_names,
+            influence_m=self.safety.d_influence
+            if self.safety is not None
+            else RECORD_INFLUENCE_M,
+            metadata={
+                "scenario": self.scenario.name,
+                "strategy": config.strategy,
+                "mode": str(config.mode.value),
+                "robot": self.scenario.robot,
+                "joint_names": json.dumps(list(desc.joint_names)),
+                "capsule_names": json.dumps(list(self.model.capsule_names)),
+                "frequency_hz": repr(config.frequency_hz),
+                "frame_id": "base",
+                "version": project_version(),
+                "config": json.dumps(effective_config(config), sort_keys=True),
+            },
+        )
+
     def _cycles(self, state: RobotState, subscriber: ObstacleSubscriber) -> None:
         """The control cycles from ``state`` until the end or a stop (:meth:`_loop`)."""
         config = self.config
@@ -537,6 +589,7 @@ class _Run:
         policy.reset(state.qd)
         ground_truth = self.ground_truth
         next_status = time.monotonic() + config.status_interval_s
+        recorder = self.recorder
         next_resubscribe_ns = time.monotonic_ns() + resubscribe_ns
         t = 0.0
         while not self.stop.is_set():
@@ -633,10 +686,29 @@ class _Run:
                 filtered=float(filtered),
                 blocked=float(decision.blocked),
             )
+            if recorder is not None:
+                began_ns = time.perf_counter_ns()
+                try:
+                    recorder.cycle(
+                        self.log,
+                        t + self._t0,
+                        decision,
+                        obstacles,
+                        self.step.last_scene,
+                    )
+                except Exception:  # a recording is not worth the run
+                    log.exception("recording failed: the run goes on without it")
+                    recorder = None
+                else:
+                    self.log.set_last(
+                        "record_us", (time.perf_counter_ns() - began_ns) / 1e3
+                    )
             self.cycles += 1
             if config.status_interval_s and time.monotonic() >= next_status:
                 next_status += config.status_interval_s
-                self._status(t)
+                numbers = self._status(t)
+                if recorder is not None:
+                    recorder.status(numbers, time.time_ns(), t + self._t0)
             if self.debug is not None:
                 self.debug.after_send(
                     sent_ns,
@@ -871,7 +943,8 @@ class _Run:
         )
         return state
 
-    def _status(self, t: float) -> None:
+    def _status(self, t: float) -> dict[str, Any]:
+        """Log the status line; its numbers (``swerve.Status`` of the recording)."""
         v = self.log.view()
         recent = slice(max(0, self.log.rows - 500), self.log.rows)
         period = v["period_us"][recent]
@@ -892,6 +965,16 @@ class _Run:
             self.policy.stale_cycles,
             ", BLOCKED" if self.policy.blocked.blocked else "",
         )
+        return {
+            "t": t,
+            "duration_s": self.duration_s,
+            "loop_hz": hz,
+            "latency_p99_us": lat,
+            "clearance_min_m": float(finite.min()) if finite.size else None,
+            "deadline_misses": self.deadline_misses,
+            "stale_cycles": self.policy.stale_cycles,
+            "blocked": self.policy.blocked.blocked,
+        }
 
     def _bring_to_rest(self) -> None:
         """STOP commands until the arm is at rest (bounded), whatever happened."""
@@ -966,6 +1049,14 @@ class _Run:
             "loop_hz_mean": 1e6 / mean_period if mean_period else None,
             "period_us": stats(period),
             "compute_us": stats(v["compute_us"]),
+            "record_us": stats(v["record_us"]),
+            "recording": None
+            if self.recorder is None
+            else {
+                "file": RECORDING_FILE,
+                "dropped_chunks": self.recorder.dropped_chunks,
+                "error": self.recorder.error,
+            },
             "obstacle_age_us": stats(v["obstacle_age_us"]),
             "reported_latency_us": stats(v["latency_us"]),
             "deadline_misses": self.deadline_misses,

@@ -23,8 +23,9 @@ examples:
   python -m deploy --strategy null_space --strategy-set k_ca=8
   python -m deploy --view --duration 60             # with the live view on :8080
 
-Writes <run>/summary.json, cycles.npz (per-cycle log), joints.png, distance.png,
-path.png and each process's log; runs/latest points at the newest run.
+Writes <run>/summary.json, cycles.npz (per-cycle log), recording.mcap (the run
+for Foxglove or PlotJuggler, docs/recording.md), joints.png, distance.png, path.png
+and each process's log; runs/latest points at the newest run.
 """
 
 

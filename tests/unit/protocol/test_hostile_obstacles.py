@@ -255,7 +255,10 @@ def test_wrong_or_missing_schema_version_is_refused(
         del doc["v"]
     else:
         doc["v"] = version
-    with pytest.raises(ObstacleSchemaError, match="schema version"):
+    # Binary is refused by the unpacker before any field is read (no message
+    # carries bytes), so a bytes version fails there, and says so.
+    reason = "not a msgpack scene" if isinstance(version, bytes) else "schema version"
+    with pytest.raises(ObstacleSchemaError, match=reason):
         decode_scene(_pack(doc))
 
 
