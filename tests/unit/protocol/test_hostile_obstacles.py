@@ -257,7 +257,8 @@ def test_wrong_or_missing_schema_version_is_refused(
         doc["v"] = version
     # Binary is refused by the unpacker before any field is read (no message
     # carries bytes), so a bytes version fails there, and says so.
-    reason = "not a msgpack scene" if isinstance(version, bytes) else "schema version"
+    binary = isinstance(version, bytes) and not missing
+    reason = "not a msgpack scene" if binary else "schema version"
     with pytest.raises(ObstacleSchemaError, match=reason):
         decode_scene(_pack(doc))
 
