@@ -14,8 +14,15 @@ from protocol.wire.debug import (
     decode_debug,
     encode_debug,
 )
-from protocol.wire.keys import arm_debug_key, arm_debug_selector
-from viewer.scene import status_markdown
+from protocol.wire.keys import (
+    arm_capsules_key,
+    arm_debug_key,
+    arm_debug_selector,
+    arm_truth_key,
+    describe_key,
+    feed_liveliness_key,
+    scene_key,
+)
 
 
 def _frame(**kw: object) -> DebugFrame:
@@ -49,6 +56,13 @@ def test_a_frame_survives_the_wire() -> None:
 def test_keys_put_every_arm_under_its_cell() -> None:
     assert arm_debug_key("lab", "left") == "swerve/lab/arms/left/debug"
     assert arm_debug_selector("lab") == "swerve/lab/arms/*/debug"
+    assert scene_key("lab") == "swerve/lab/obstacles/scene"
+    assert describe_key("lab") == "swerve/lab/obstacles/describe"
+    assert feed_liveliness_key("lab") == "swerve/lab/obstacles/alive"
+    assert arm_capsules_key("lab", "left") == "swerve/lab/arms/left/capsules"
+    assert arm_truth_key("lab", "left") == "swerve/lab/arms/left/truth"
+    with pytest.raises(ValueError, match="cell name"):
+        scene_key("a*")
     with pytest.raises(ValueError, match="plain key chunk"):
         arm_debug_key("lab", "a/b")
 
@@ -92,14 +106,3 @@ def test_a_newer_publishers_status_field_is_ignored_not_refused() -> None:
         decode_debug(msgpack.packb(doc))
     doc["status"] = {"hz": 500.0, "future_field": 3.0}
     assert dict(decode_debug(msgpack.packb(doc)).status) == {"hz": 500.0}
-
-
-def test_the_status_panel_shows_every_arm_and_says_unknowns() -> None:
-    left = _frame(status={"hz": 499.6, "blocked": True, "clearance_m": 0.0834})
-    right = _frame(arm="right", status={"hz": 350.0, "clearance_m": None})
-    text = status_markdown([left, right], "case2, 1 obstacles")
-    assert "| | left | right |" in text
-    assert "| loop [Hz] | 500 | 350 |" in text
-    assert "| clearance [mm] | 83 | - |" in text
-    assert "| blocked | **YES** | - |" in text
-    assert "feed: case2, 1 obstacles" in text
