@@ -6,8 +6,10 @@ The robot's state stream is the clock. Each cycle:
 
 1. :meth:`RtdeLink.receive_state` returns the newest state (older ones that
    piled up are dropped and counted: a deadline miss).
-2. The scene in force is polled from zenoh without blocking, with its age
-   (none yet: no age).
+2. The scene in force, with its age (none yet: no age). It was polled from
+   zenoh without blocking, and decoded, in the previous cycle's slack, after
+   that cycle's command went out: at most one period older than polling here,
+   and never a decode between a state and its command.
 3. :class:`~controller.policy.CyclePolicy` decides the command (pure, shared
    with the simulation and the ideal run): the strategy's joint velocity
    through the safety layer (:mod:`controller.safety`) and the command guard;
@@ -592,6 +594,7 @@ class _Run:
         recorder = self.recorder
         next_resubscribe_ns = time.monotonic_ns() + resubscribe_ns
         t = 0.0
+        scene = subscriber.poll()
         while not self.stop.is_set():
             t = float(state.values["timestamp"]) - self._t0
             if t > self.duration_s:
@@ -605,7 +608,9 @@ class _Run:
                 policy.reset(state.qd)
                 previous_ns = state.received_ns
                 continue
-            scene = subscriber.poll()
+            # The scene was taken from zenoh (and decoded) in the previous
+            # cycle's slack: decoding is off the critical path, and the data
+            # are at most one period older for it (the age says so).
             age = subscriber.age_ns(time.time_ns())
             if self.arm_link is not None:  # the other arms' capsules count too
                 age = self.arm_link.cycle(state.q, state.qd, age)
@@ -722,6 +727,7 @@ class _Run:
                     duration_s=self.duration_s,
                     reference=p_d,
                 )
+            scene = subscriber.poll()  # for the next cycle (see its top)
             self.collector.collect()
             previous_ns = state.received_ns
             if sent:
