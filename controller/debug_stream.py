@@ -40,7 +40,10 @@ _WINDOW: Final = 500
 """Cycles the status figures cover (1 s at 500 Hz)."""
 _PLAN_EVERY_S: Final = 1.0
 """How often a frame carries the reference path [s]."""
-_PLAN_POINTS: Final = 200
+_PLAN_POINTS: Final = 60
+"""Points of the reference path a frame carries. A frame stays under ~3 KB with
+them: with 200 points (6.8 KB) the second such frame's ``put`` took 6-8 ms in
+every run with zenoh 1.10 on this VM, at 60 (2.9 KB) no put took over 0.1 ms."""
 _STATUS_EVERY: Final = 4
 """Frames between two computations of the window's figures (5 Hz at 20 Hz)."""
 
