@@ -258,7 +258,7 @@ def gram_solve(
     decides, and a second one of ``J J^T`` solves. Returns 1 with ``y``
     written, or 0 when damping (or the pseudo-inverse) is needed or ``k >
     n``: the caller then takes the general path
-    (``controller.strategies.clik_repulsive._gram_solve_lapack``), which
+    (``controller.strategies.clik._gram_solve_lapack``), which
     finds ``sigma_min`` itself. ``gram`` (k, k) is scratch.
     """
     return 1 if _undamped_solve(a, a.shape[0], epsilon, gram, b, y) else 0

@@ -40,7 +40,7 @@ Implemented equations (code names in brackets):
 
 * eqs. 25-27 and 31-32, the main task in closed loop: ``e_p = P_d - P``,
   ``e_O`` the orientation error (Siciliano's ``1/2 sum n x n_d``, as
-  :func:`~controller.strategies.clik_repulsive.task_error`),
+  :func:`~controller.strategies.clik.task_error`),
   ``P_dot_r = P_dot_d + K_pP e_p`` (eq. 31) and ``Omega_r = Omega_d + K_pO
   e_O`` (eq. 32) [``x_dot_r``]; ``J_e = [J_Pe; J_Oe]`` is ``kin.J``
   (eq. 24 and its orientation counterpart).
@@ -80,7 +80,7 @@ Implemented equations (code names in brackets):
   same-link, always-touching and invariant pairs left out), or from any
   :data:`SelfPairSource` given to :class:`ConfigurationControl`.
 * Joint speed saturation at ``min(theta_dot_max, qd_max[i])``, the whole
-  vector scaled by one factor [:func:`~controller.strategies.clik_repulsive.saturate`].
+  vector scaled by one factor [:func:`~controller.strategies.clik.saturate`].
 
 Primitives mapping (the paper's spheres and cylinders onto our geometry)
 -------------------------------------------------------------------------
@@ -182,8 +182,8 @@ from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.self_collision import SelfCollision, SelfDistanceScene
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.clik_repulsive import Mode, saturate, task_error
-from controller.strategies.params import MODE_FIELD, require_finite
+from controller.strategies.clik import saturate, task_error
+from controller.strategies.params import MODE_FIELD, Mode, require_finite
 from protocol.process.config import ConfigError
 
 __all__ = [

@@ -194,15 +194,14 @@ from controller.arrays import Matrix, Vector
 from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.clik_repulsive import (
-    Mode,
+from controller.strategies.clik import (
     activation,
     damping_factor,
     dls_solve,
     saturate,
     task_error,
 )
-from controller.strategies.params import MODE_FIELD, require_finite
+from controller.strategies.params import MODE_FIELD, Mode, require_finite
 from protocol.process.config import ConfigError
 
 __all__ = [

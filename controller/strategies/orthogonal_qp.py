@@ -105,7 +105,7 @@ Deviations:
       cannot move), ``Q_man = 1``.
     * **Transition function** (the paper's stated future work against jerky
       transitions): ``qd* `` is blended with the nominal motion by the raised
-      cosine ``alpha(d)`` of ``clik_repulsive.activation`` (0 at ``d_min``, 1
+      cosine ``alpha(d)`` of ``clik.activation`` (0 at ``d_min``, 1
       at ``d_full``): ``qd = S (alpha qd* + (1 - alpha) qd_nom) + (1 - S)
       qd^w``. Without it the command jumps at ``d = d_min`` by the whole
       avoidance velocity. ``qd^w`` is zero at ``d_min`` by eq. 18, so the only
@@ -155,15 +155,14 @@ from controller.qp import (
     solve_batch,
 )
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.clik_repulsive import (
-    Mode,
+from controller.strategies.clik import (
     activation,
     damping_factor,
     dls_solve,
     saturate,
     task_error,
 )
-from controller.strategies.params import MODE_FIELD, require_finite
+from controller.strategies.params import MODE_FIELD, Mode, require_finite
 from protocol.process.config import ConfigError
 
 __all__ = [

@@ -87,8 +87,8 @@ from controller.arrays import Vector
 from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.clik_repulsive import Mode, dls_solve, saturate, task_error
-from controller.strategies.params import MODE_FIELD, require_finite
+from controller.strategies.clik import dls_solve, saturate, task_error
+from controller.strategies.params import MODE_FIELD, Mode, require_finite
 from protocol.process.config import ConfigError
 
 __all__ = [

@@ -11,7 +11,7 @@ Method" slides, the others are named by their slide.
 Implemented equations (code names in brackets):
 
 * "Arm Inverse Kinematics LM Method": ``e = [p_d - p; alpha(R_d R^T)]``
-  [``e``, :func:`~controller.strategies.clik_repulsive.task_error`], and the
+  [``e``, :func:`~controller.strategies.clik.task_error`], and the
   LM step ``q_{k+1} = q_k + H_k^-1 g_k``, ``H_k = J^T W_E J + W_N``,
   ``g_k = J^T W_E e_k`` with Sugihara's damping ``W_N = (E_k + w_n_bar) I``,
   ``E_k = 1/2 e^T W_E e`` [:func:`lm_step`, ``w_n_bar``]. One LM step per
@@ -75,7 +75,7 @@ Deviations:
       ``d_cut`` is 3.98 ``d_m``), so far pairs cost nothing and the output
       is the nominal one exactly. The step at ``d_cut`` is ``lambda_cut``.
     * **Pseudo-inverse.** ``J_avoid^+`` is damped as eq. 2 of the UR5e paper
-      (:func:`~controller.strategies.clik_repulsive.damping_factor` on
+      (:func:`~controller.strategies.clik.damping_factor` on
       ``||J_avoid||``) so a point on the base (``J_avoid = 0``) gives no
       avoidance instead of a division by zero.
     * **Obstacle velocity.** ``Delta d_k`` includes the obstacle's motion
@@ -94,7 +94,7 @@ Deviations:
     * **WLN clamp twice.** On the nominal step (the slides' IK) and again on
       the final command, so the avoidance cannot drive a joint past its limit.
     * **Saturation** at ``min(theta_dot_max, qd_max)``, scaling the whole
-      vector (:func:`~controller.strategies.clik_repulsive.saturate`).
+      vector (:func:`~controller.strategies.clik.saturate`).
 
 State: the self-collision pair set of the last model seen (built on the
 first step from ``kin.q``, the start configuration; see
@@ -122,14 +122,8 @@ from controller.self_collision import (
     self_obstacle_id,
 )
 from controller.strategies.base import KinematicState, StepResult, TaskReference
-from controller.strategies.clik_repulsive import (
-    Mode,
-    damping_factor,
-    dls_solve,
-    saturate,
-    task_error,
-)
-from controller.strategies.params import MODE_FIELD, require_finite
+from controller.strategies.clik import damping_factor, dls_solve, saturate, task_error
+from controller.strategies.params import MODE_FIELD, Mode, require_finite
 from protocol.process.config import ConfigError
 
 __all__ = [

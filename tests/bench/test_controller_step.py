@@ -23,11 +23,8 @@ import pytest
 
 from controller.loop import ControlStep
 from controller.model import RobotModel
-from controller.strategies.clik_repulsive import (
-    ClikRepulsive,
-    ClikRepulsiveParams,
-    Mode,
-)
+from controller.strategies.clik_repulsive import ClikRepulsive, ClikRepulsiveParams
+from controller.strategies.params import Mode
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import UR5E
 from tests.support.references import task_reference

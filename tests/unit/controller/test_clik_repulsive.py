@@ -19,17 +19,21 @@ from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.simulate import SimulationResult, simulate
 from controller.strategies.base import KinematicState, TaskReference
-from controller.strategies.clik_repulsive import (
-    ClikRepulsive,
-    ClikRepulsiveParams,
-    Mode,
+from controller.strategies.clik import (
     activation,
     damping_factor,
     dls_solve,
-    influence_radius,
-    repulsion_solve,
     saturate,
     task_error,
+)
+from controller.strategies.clik_repulsive import (
+    ClikRepulsive,
+    ClikRepulsiveParams,
+    influence_radius,
+    repulsion_solve,
+)
+from controller.strategies.params import (
+    Mode,
 )
 from protocol.process.config import ConfigError
 from protocol.world.robots import UR5E, get_description

@@ -16,7 +16,6 @@ from controller.model import RobotModel
 from controller.self_collision import SelfCollision
 from controller.simulate import simulate
 from controller.strategies.base import KinematicState, TaskReference
-from controller.strategies.clik_repulsive import Mode
 from controller.strategies.configuration_control import (
     ConfigurationControl,
     ConfigurationControlParams,
@@ -31,6 +30,7 @@ from controller.strategies.configuration_control import (
     task_weight,
     weighted_dls,
 )
+from controller.strategies.params import Mode
 from protocol.process.config import ConfigError
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import UR5E

@@ -34,7 +34,7 @@ from controller.safety import (
     rows_from_self,
 )
 from controller.self_collision import SelfCollision, distance_gradient_rows
-from controller.strategies.clik_repulsive import _gram_solve_lapack
+from controller.strategies.clik import _gram_solve_lapack
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import get_description
 from tests.unit.controller.controller_cases import Array

@@ -14,7 +14,7 @@ from controller.geometry import DistancePair, DistanceScene, compute_scene
 from controller.model import RobotModel
 from controller.simulate import simulate
 from controller.strategies.base import KinematicState, TaskReference
-from controller.strategies.clik_repulsive import Mode, activation
+from controller.strategies.clik import activation
 from controller.strategies.null_space import (
     NullSpace,
     NullSpaceParams,
@@ -23,6 +23,7 @@ from controller.strategies.null_space import (
     mode_levels,
     priority_solve,
 )
+from controller.strategies.params import Mode
 from protocol.process.config import ConfigError
 from protocol.world.robots import UR5E
 from protocol.world.scenario_file import load_scenario

@@ -11,7 +11,7 @@ from controller.geometry import compute_scene
 from controller.model import RobotModel
 from controller.simulate import simulate
 from controller.strategies.base import KinematicState
-from controller.strategies.clik_repulsive import Mode
+from controller.strategies.params import Mode
 from controller.strategies.potential_field import (
     PotentialField,
     PotentialFieldParams,

@@ -12,7 +12,7 @@ from controller.model import RobotModel
 from controller.self_collision import SelfCollision, self_obstacle_id
 from controller.simulate import simulate
 from controller.strategies.base import KinematicState, TaskReference
-from controller.strategies.clik_repulsive import Mode
+from controller.strategies.params import Mode
 from controller.strategies.task_switching import (
     TaskSwitching,
     TaskSwitchingParams,
