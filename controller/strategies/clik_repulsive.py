@@ -143,7 +143,13 @@ from controller.strategies.clik import (
     saturate,
     task_error,
 )
-from controller.strategies.params import MODE_FIELD, Mode, require_finite
+from controller.strategies.params import (
+    MODE_FIELD,
+    NON_NEGATIVE,
+    POSITIVE,
+    Mode,
+    check_bounds,
+)
 from protocol.process.config import ConfigError
 
 __all__ = ["ClikRepulsive", "ClikRepulsiveParams", "influence_radius"]
@@ -218,20 +224,20 @@ class ClikRepulsiveParams:
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
-    v_rep: float = 2.0
-    k_ep: float = 10.0
-    k_er: float = 30.0
-    r_inf: float = 0.15
+    v_rep: float = field(default=2.0, metadata=NON_NEGATIVE)
+    k_ep: float = field(default=10.0, metadata=NON_NEGATIVE)
+    k_er: float = field(default=30.0, metadata=NON_NEGATIVE)
+    r_inf: float = field(default=0.15, metadata=POSITIVE)
     r_sup: float = 0.20
-    v_inf: float = 0.1
-    v_sup: float = 0.5
-    lambda_max: float = 1e-3
-    epsilon: float = 1e-3
-    theta_dot_max: float = math.pi
-    d_full: float = 0.05
+    v_inf: float = field(default=0.1, metadata=NON_NEGATIVE)
+    v_sup: float = field(default=0.5, metadata=POSITIVE)
+    lambda_max: float = field(default=1e-3, metadata=NON_NEGATIVE)
+    epsilon: float = field(default=1e-3, metadata=POSITIVE)
+    theta_dot_max: float = field(default=math.pi, metadata=POSITIVE)
+    d_full: float = field(default=0.05, metadata=NON_NEGATIVE)
     use_surface_distance: bool = True
     push_damping: bool = True
-    push_epsilon: float = 0.2
+    push_epsilon: float = field(default=0.2, metadata=POSITIVE)
 
     def __post_init__(self) -> None:
         """Validate the values (the loader has checked their types).
@@ -239,15 +245,7 @@ class ClikRepulsiveParams:
         Raises:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
-        require_finite(self, TABLE)
-        positive = ("epsilon", "theta_dot_max", "r_inf", "v_sup", "push_epsilon")
-        non_negative = ("v_rep", "k_ep", "k_er", "lambda_max", "v_inf", "d_full")
-        for name in positive:
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be > 0")
-        for name in non_negative:
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
+        check_bounds(self, TABLE)
         if not self.r_sup >= self.r_inf:
             raise ConfigError(f"{TABLE}.r_sup", f"must be >= r_inf = {self.r_inf}")
         if not self.v_sup > self.v_inf:

@@ -183,7 +183,13 @@ from controller.model import RobotModel
 from controller.self_collision import SelfCollision, SelfDistanceScene
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik import saturate, task_error
-from controller.strategies.params import MODE_FIELD, Mode, require_finite
+from controller.strategies.params import (
+    MODE_FIELD,
+    NON_NEGATIVE,
+    POSITIVE,
+    Mode,
+    check_bounds,
+)
 from protocol.process.config import ConfigError
 
 __all__ = [
@@ -292,24 +298,24 @@ class ConfigurationControlParams:
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
-    k_pp: float = 10.0
-    k_po: float = 30.0
-    length: float = 0.5
-    w_p: float = 1.0
-    w_o: float = 1.0
+    k_pp: float = field(default=10.0, metadata=NON_NEGATIVE)
+    k_po: float = field(default=30.0, metadata=NON_NEGATIVE)
+    length: float = field(default=0.5, metadata=POSITIVE)
+    w_p: float = field(default=1.0, metadata=POSITIVE)
+    w_o: float = field(default=1.0, metadata=POSITIVE)
     w_lock: float = 1e3
-    k: float = 0.1
-    d_soi: float = 0.15
-    d_soi_self: float = 0.05
+    k: float = field(default=0.1, metadata=POSITIVE)
+    d_soi: float = field(default=0.15, metadata=POSITIVE)
+    d_soi_self: float = field(default=0.05, metadata=POSITIVE)
     self_collision: bool = True
-    w_c_max: float = 1e3
-    k_c: float = 2.0
+    w_c_max: float = field(default=1e3, metadata=POSITIVE)
+    k_c: float = field(default=2.0, metadata=NON_NEGATIVE)
     moving_obstacles: bool = True
-    c_v: float = 1e-4
-    w_v_min: float = 0.0
-    w_v_max: float = 1e-2
+    c_v: float = field(default=1e-4, metadata=NON_NEGATIVE)
+    w_v_min: float = field(default=0.0, metadata=NON_NEGATIVE)
+    w_v_max: float = field(default=1e-2, metadata=POSITIVE)
     sigma_bound: str = "exact"
-    theta_dot_max: float = math.pi
+    theta_dot_max: float = field(default=math.pi, metadata=POSITIVE)
     max_tasks: int = 16
 
     def __post_init__(self) -> None:
@@ -318,23 +324,12 @@ class ConfigurationControlParams:
         Raises:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
-        require_finite(self, TABLE)
+        check_bounds(self, TABLE)
         if self.sigma_bound not in SIGMA_BOUNDS:
             raise ConfigError(
                 f"{TABLE}.sigma_bound",
                 f"one of {', '.join(SIGMA_BOUNDS)}, got {self.sigma_bound!r}",
             )
-        positive = (
-            "length", "w_p", "w_o", "k", "d_soi", "d_soi_self", "w_c_max", "w_v_max",
-            "theta_dot_max",
-        )  # fmt: skip
-        non_negative = ("k_pp", "k_po", "k_c", "c_v", "w_v_min")
-        for name in positive:
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be > 0")
-        for name in non_negative:
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
         if not self.w_lock >= self.w_o:
             raise ConfigError(f"{TABLE}.w_lock", f"must be >= w_o = {self.w_o}")
         if not self.w_v_max >= self.w_v_min:

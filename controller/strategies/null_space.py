@@ -201,7 +201,13 @@ from controller.strategies.clik import (
     saturate,
     task_error,
 )
-from controller.strategies.params import MODE_FIELD, Mode, require_finite
+from controller.strategies.params import (
+    MODE_FIELD,
+    NON_NEGATIVE,
+    POSITIVE,
+    Mode,
+    check_bounds,
+)
 from protocol.process.config import ConfigError
 
 __all__ = [
@@ -252,16 +258,16 @@ class NullSpaceParams:
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
-    k_ep: float = 10.0
-    k_er: float = 30.0
-    epsilon: float = 1e-3
-    lambda_max: float = 1e-3
-    theta_dot_max: float = math.pi
-    d_a: float = 0.15
-    d_full: float = 0.05
-    k_ca: float = 10.0
-    v_ca: float = 1.0
-    epsilon_a: float = 0.05
+    k_ep: float = field(default=10.0, metadata=NON_NEGATIVE)
+    k_er: float = field(default=30.0, metadata=NON_NEGATIVE)
+    epsilon: float = field(default=1e-3, metadata=POSITIVE)
+    lambda_max: float = field(default=1e-3, metadata=NON_NEGATIVE)
+    theta_dot_max: float = field(default=math.pi, metadata=POSITIVE)
+    d_a: float = field(default=0.15, metadata=POSITIVE)
+    d_full: float = field(default=0.05, metadata=NON_NEGATIVE)
+    k_ca: float = field(default=10.0, metadata=NON_NEGATIVE)
+    v_ca: float = field(default=1.0, metadata=NON_NEGATIVE)
+    epsilon_a: float = field(default=0.05, metadata=POSITIVE)
     lambda_max_a: float = 0.05
     one_sided: bool = True
 
@@ -271,13 +277,7 @@ class NullSpaceParams:
         Raises:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
-        require_finite(self, TABLE)
-        for name in ("epsilon", "theta_dot_max", "d_a", "epsilon_a"):
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be > 0")
-        for name in ("k_ep", "k_er", "lambda_max", "d_full", "k_ca", "v_ca"):
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
+        check_bounds(self, TABLE)
         if not self.lambda_max_a >= 0.0:
             raise ConfigError(f"{TABLE}.lambda_max_a", "must be >= 0")
         if not self.d_full < self.d_a:

@@ -162,7 +162,13 @@ from controller.strategies.clik import (
     saturate,
     task_error,
 )
-from controller.strategies.params import MODE_FIELD, Mode, require_finite
+from controller.strategies.params import (
+    MODE_FIELD,
+    NON_NEGATIVE,
+    POSITIVE,
+    Mode,
+    check_bounds,
+)
 from protocol.process.config import ConfigError
 
 __all__ = [
@@ -232,27 +238,27 @@ class OrthogonalQpParams:
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
-    k_ep: float = 10.0
-    k_er: float = 30.0
-    epsilon: float = 1e-3
-    lambda_max: float = 1e-3
-    theta_dot_max: float = math.pi
-    mu: float = 1e-3
-    v_avoid: float = 0.3
-    deviation_max: float = 0.3
+    k_ep: float = field(default=10.0, metadata=NON_NEGATIVE)
+    k_er: float = field(default=30.0, metadata=NON_NEGATIVE)
+    epsilon: float = field(default=1e-3, metadata=POSITIVE)
+    lambda_max: float = field(default=1e-3, metadata=NON_NEGATIVE)
+    theta_dot_max: float = field(default=math.pi, metadata=POSITIVE)
+    mu: float = field(default=1e-3, metadata=POSITIVE)
+    v_avoid: float = field(default=0.3, metadata=POSITIVE)
+    deviation_max: float = field(default=0.3, metadata=POSITIVE)
     samples: int = 12
-    d_min: float = 0.15
+    d_min: float = field(default=0.15, metadata=POSITIVE)
     d_full: float = 0.05
-    cylinder_radius: float = 0.10
-    cylinder_length: float = 0.25
-    b: float = 0.1
-    sigmoid_a: float = 100.0
+    cylinder_radius: float = field(default=0.10, metadata=POSITIVE)
+    cylinder_length: float = field(default=0.25, metadata=POSITIVE)
+    b: float = field(default=0.1, metadata=POSITIVE)
+    sigmoid_a: float = field(default=100.0, metadata=POSITIVE)
     sigmoid_c: float = 0.05
-    k_w: float = 5.0
-    d_slow: float = 0.02
-    qd_slow: float = 1.0
-    k_limit: float = 10.0
-    memory_jump: float = 0.05
+    k_w: float = field(default=5.0, metadata=NON_NEGATIVE)
+    d_slow: float = field(default=0.02, metadata=NON_NEGATIVE)
+    qd_slow: float = field(default=1.0, metadata=POSITIVE)
+    k_limit: float = field(default=10.0, metadata=NON_NEGATIVE)
+    memory_jump: float = field(default=0.05, metadata=POSITIVE)
 
     def __post_init__(self) -> None:
         """Validate the values (the loader has checked their types).
@@ -260,30 +266,9 @@ class OrthogonalQpParams:
         Raises:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
-        require_finite(self, TABLE)
+        check_bounds(self, TABLE)
         if self.samples < 1:
             raise ConfigError(f"{TABLE}.samples", f"must be >= 1, got {self.samples}")
-        positive = (
-            "epsilon",
-            "theta_dot_max",
-            "mu",
-            "v_avoid",
-            "deviation_max",
-            "d_min",
-            "cylinder_radius",
-            "cylinder_length",
-            "b",
-            "sigmoid_a",
-            "qd_slow",
-            "memory_jump",
-        )
-        non_negative = ("k_ep", "k_er", "lambda_max", "k_w", "d_slow", "k_limit")
-        for name in positive:
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be > 0")
-        for name in non_negative:
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
         if not self.d_full < self.d_min:
             raise ConfigError(f"{TABLE}.d_full", f"must be < d_min = {self.d_min}")
         if not self.d_slow < self.d_min:

@@ -17,7 +17,15 @@ from typing import Final
 
 from protocol.process.config import NOT_A_KEY, ConfigError
 
-__all__ = ["MODE_FIELD", "Mode", "require_finite"]
+__all__ = [
+    "BOUND",
+    "MODE_FIELD",
+    "NON_NEGATIVE",
+    "POSITIVE",
+    "Mode",
+    "check_bounds",
+    "require_finite",
+]
 
 
 class Mode(enum.StrEnum):
@@ -39,6 +47,13 @@ class Mode(enum.StrEnum):
 MODE_FIELD: Final = {NOT_A_KEY: "controller.mode"}
 """Metadata of every ``Params.mode``: set from ``controller.mode``, not a key."""
 
+BOUND: Final = "bound"
+"""Field metadata key: the bound :func:`check_bounds` holds the value to."""
+POSITIVE: Final = {BOUND: ">"}
+"""Metadata of a number that must be > 0."""
+NON_NEGATIVE: Final = {BOUND: ">="}
+"""Metadata of a number that must be >= 0."""
+
 
 def require_finite(params: object, table: str) -> None:
     """Refuse a float field that is infinite or NaN (TOML can write both).
@@ -54,3 +69,27 @@ def require_finite(params: object, table: str) -> None:
         value = getattr(params, item.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise ConfigError(f"{table}.{item.name}", f"must be finite, got {value!r}")
+
+
+def check_bounds(params: object, table: str) -> None:
+    """Every float finite (:func:`require_finite`), every bounded field in bounds.
+
+    The bounds are the fields' own metadata (:data:`POSITIVE`,
+    :data:`NON_NEGATIVE`), so one rule checks every strategy's parameters; what
+    ties two fields together stays in the strategy's ``__post_init__``.
+
+    Args:
+        params: A parameter dataclass instance.
+        table: Its table, the prefix of the error's key.
+
+    Raises:
+        ConfigError: Naming ``<table>.<field>`` and its bound.
+    """
+    require_finite(params, table)
+    for item in fields(params):  # type: ignore[arg-type]
+        bound = item.metadata.get(BOUND)
+        if bound is None:
+            continue
+        value = getattr(params, item.name)
+        if not (value > 0.0 if bound == ">" else value >= 0.0):
+            raise ConfigError(f"{table}.{item.name}", f"must be {bound} 0")

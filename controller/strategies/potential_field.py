@@ -88,7 +88,13 @@ from controller.geometry import DistancePair, DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik import dls_solve, saturate, task_error
-from controller.strategies.params import MODE_FIELD, Mode, require_finite
+from controller.strategies.params import (
+    MODE_FIELD,
+    NON_NEGATIVE,
+    POSITIVE,
+    Mode,
+    check_bounds,
+)
 from protocol.process.config import ConfigError
 
 __all__ = [
@@ -132,14 +138,14 @@ class PotentialFieldParams:
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
-    k_ep: float = 10.0
-    k_er: float = 30.0
-    epsilon: float = 1e-3
-    lambda_max: float = 1e-3
-    theta_dot_max: float = math.pi
-    eta: float = 2e-3
-    rho_0: float = 0.15
-    rho_min: float = 5e-3
+    k_ep: float = field(default=10.0, metadata=NON_NEGATIVE)
+    k_er: float = field(default=30.0, metadata=NON_NEGATIVE)
+    epsilon: float = field(default=1e-3, metadata=POSITIVE)
+    lambda_max: float = field(default=1e-3, metadata=NON_NEGATIVE)
+    theta_dot_max: float = field(default=math.pi, metadata=POSITIVE)
+    eta: float = field(default=2e-3, metadata=NON_NEGATIVE)
+    rho_0: float = field(default=0.15, metadata=POSITIVE)
+    rho_min: float = field(default=5e-3, metadata=POSITIVE)
 
     def __post_init__(self) -> None:
         """Validate the values (the loader has checked their types).
@@ -147,13 +153,7 @@ class PotentialFieldParams:
         Raises:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
-        require_finite(self, TABLE)
-        for name in ("epsilon", "theta_dot_max", "rho_0", "rho_min"):
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be > 0")
-        for name in ("k_ep", "k_er", "lambda_max", "eta"):
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
+        check_bounds(self, TABLE)
         if not self.rho_min < self.rho_0:
             raise ConfigError(f"{TABLE}.rho_min", f"must be < rho_0 = {self.rho_0}")
 

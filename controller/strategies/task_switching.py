@@ -123,7 +123,13 @@ from controller.self_collision import (
 )
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik import damping_factor, dls_solve, saturate, task_error
-from controller.strategies.params import MODE_FIELD, Mode, require_finite
+from controller.strategies.params import (
+    MODE_FIELD,
+    NON_NEGATIVE,
+    POSITIVE,
+    Mode,
+    check_bounds,
+)
 from protocol.process.config import ConfigError
 
 __all__ = [
@@ -176,18 +182,18 @@ class TaskSwitchingParams:
     """
 
     mode: Mode = field(default=Mode.SIX_DOF, metadata=MODE_FIELD)
-    k_ep: float = 10.0
-    k_er: float = 30.0
-    w_n_bar: float = 1e-3
-    d_m: float = 0.05
-    d_m_self: float = 0.02
+    k_ep: float = field(default=10.0, metadata=NON_NEGATIVE)
+    k_er: float = field(default=30.0, metadata=NON_NEGATIVE)
+    w_n_bar: float = field(default=1e-3, metadata=NON_NEGATIVE)
+    d_m: float = field(default=0.05, metadata=POSITIVE)
+    d_m_self: float = field(default=0.02, metadata=POSITIVE)
     n: int = 5
     lambda_cut: float = 1e-3
-    dd_rate: float = 0.5
-    k_recover: float = 5.0
-    epsilon: float = 1e-3
-    lambda_max: float = 1e-3
-    theta_dot_max: float = math.pi
+    dd_rate: float = field(default=0.5, metadata=POSITIVE)
+    k_recover: float = field(default=5.0, metadata=NON_NEGATIVE)
+    epsilon: float = field(default=1e-3, metadata=POSITIVE)
+    lambda_max: float = field(default=1e-3, metadata=NON_NEGATIVE)
+    theta_dot_max: float = field(default=math.pi, metadata=POSITIVE)
     self_collision: bool = True
 
     def __post_init__(self) -> None:
@@ -196,15 +202,9 @@ class TaskSwitchingParams:
         Raises:
             protocol.process.config.ConfigError: Naming the key at fault.
         """
-        require_finite(self, TABLE)
+        check_bounds(self, TABLE)
         if self.n < 1:
             raise ConfigError(f"{TABLE}.n", f"must be >= 1, got {self.n}")
-        for name in ("d_m", "d_m_self", "dd_rate", "epsilon", "theta_dot_max"):
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be > 0")
-        for name in ("k_ep", "k_er", "w_n_bar", "lambda_max", "k_recover"):
-            if not getattr(self, name) >= 0.0:
-                raise ConfigError(f"{TABLE}.{name}", "must be >= 0")
         if not 0.0 < self.lambda_cut < 1.0:
             raise ConfigError(f"{TABLE}.lambda_cut", "must be in (0, 1)")
 

@@ -269,8 +269,9 @@ def test_repulsion_term_matches_the_svd_reference_and_its_bound(
         n_tilde = np.zeros(rows)
         n_tilde[:3] = normal
         paper, lam_p = dls_solve(a, speed * n_tilde, 1e-3, 1e-3)
-        # (+ the least subnormal: at speed 0 both are zeros of either sign)
-        atol = 1e-12 * speed / alpha + 5e-324
+        # (+ 1e-300: at speed 0 both are zeros of either sign, and a subnormal
+        # speed keeps only a few significant bits in either path)
+        atol = 1e-12 * speed / alpha + 1e-300
         np.testing.assert_allclose(qd, paper, rtol=1e-12, atol=atol)
         assert lam == lam_p
 
