@@ -146,10 +146,8 @@ def _orientation_error(r: np.ndarray[Any, Any], r_d: np.ndarray[Any, Any]) -> fl
 
 
 def _prepare_policy(policy: CyclePolicy) -> None:
-    """A strategy's one-off set-up (``prepare(model)``, if it has one), the policy's."""
-    prepare = getattr(policy.step.strategy, "prepare", None)
-    if callable(prepare):
-        prepare(policy.step.model)
+    """The strategy's one-off set-up (``prepare(model)``), then the policy's."""
+    policy.step.strategy.prepare(policy.step.model)
     policy.prepare()
 
 

@@ -184,3 +184,12 @@ class AvoidanceStrategy(Protocol):
             The command and its diagnostics.
         """
         ...
+
+    def prepare(self, model: RobotModel) -> None:
+        """Do any one-off set-up now, before the first cycle (no-op if none).
+
+        The loop calls it once with the live model updated to the start
+        ``q``, so that set-up work (sampling a self-collision pair set, say)
+        stays out of the real-time path. :meth:`step` must work without it.
+        """
+        ...

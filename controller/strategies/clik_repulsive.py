@@ -412,6 +412,9 @@ class ClikRepulsive:
             self._limit_model = model
         return self._limit
 
+    def prepare(self, model: RobotModel) -> None:
+        """Nothing to set up before the first cycle (the protocol's hook)."""
+
     def step(
         self,
         kin: KinematicState,

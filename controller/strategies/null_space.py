@@ -423,6 +423,9 @@ class NullSpace:
             self._limit_model = model
         return self._limit
 
+    def prepare(self, model: RobotModel) -> None:
+        """Nothing to set up before the first cycle (the protocol's hook)."""
+
     def step(
         self,
         kin: KinematicState,

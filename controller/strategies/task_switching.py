@@ -395,6 +395,9 @@ class TaskSwitching:
             )
         return self._self
 
+    def prepare(self, model: RobotModel) -> None:
+        """Nothing to set up before the first cycle (the protocol's hook)."""
+
     def step(
         self,
         kin: KinematicState,

@@ -74,6 +74,9 @@ class _Constant:
     def params(self) -> Any:
         return None
 
+    def prepare(self, model: RobotModel) -> None:
+        """Nothing to set up."""
+
     def step(
         self, kin: KinematicState, task: TaskReference, scene: Any, dt: float
     ) -> StepResult:
