@@ -21,7 +21,7 @@ import logging
 import math
 import time
 from collections.abc import Sequence
-from typing import Any, Final
+from typing import Any, Final, NamedTuple
 
 import numpy as np
 import zenoh
@@ -32,7 +32,7 @@ from controller.runlog import CycleLog
 from protocol.wire.debug import MAX_PAIRS, DebugFrame, encode_debug
 from protocol.world.scenario import Scenario
 
-__all__ = ["DebugStream"]
+__all__ = ["CycleInputs", "DebugStream"]
 
 log = logging.getLogger("controller.debug")
 
@@ -46,6 +46,20 @@ them: with 200 points (6.8 KB) the second such frame's ``put`` took 6-8 ms in
 every run with zenoh 1.10 on this VM, at 60 (2.9 KB) no put took over 0.1 ms."""
 _STATUS_EVERY: Final = 4
 """Frames between two computations of the window's figures (5 Hz at 20 Hz)."""
+
+
+class CycleInputs(NamedTuple):
+    """What one frame is built from (see :meth:`DebugStream.after_send`)."""
+
+    t: float
+    cycles: int
+    model: RobotModel
+    policy: CyclePolicy
+    decision: CycleDecision
+    run_log: CycleLog
+    misses: int
+    duration_s: float
+    reference: Any
 
 
 def _vec3(v: Any) -> tuple[float, float, float]:
@@ -154,18 +168,18 @@ class DebugStream:
             return
         start = time.perf_counter_ns()
         try:
-            frame = self._frame(
-                now_ns=now_ns,
-                t=t,
-                cycles=cycles,
-                model=model,
-                policy=policy,
-                decision=decision,
-                run_log=run_log,
-                misses=misses,
-                duration_s=duration_s,
-                reference=reference,
+            cycle = CycleInputs(
+                t,
+                cycles,
+                model,
+                policy,
+                decision,
+                run_log,
+                misses,
+                duration_s,
+                reference,
             )
+            frame = self._frame(now_ns, cycle)
             self._publisher.put(encode_debug(frame))
         except Exception:
             if not self.errors:
@@ -193,20 +207,8 @@ class DebugStream:
             self._publisher.undeclare()  # type: ignore[no-untyped-call]
 
     # ------------------------------------------------------------ internals
-    def _frame(
-        self,
-        *,
-        now_ns: int,
-        t: float,
-        cycles: int,
-        model: RobotModel,
-        policy: CyclePolicy,
-        decision: CycleDecision,
-        run_log: CycleLog,
-        misses: int,
-        duration_s: float,
-        reference: Any,
-    ) -> DebugFrame:
+    def _frame(self, now_ns: int, c: CycleInputs) -> DebugFrame:
+        model = c.model
         seg = model.capsule_segments()
         capsules = tuple(
             (_vec3(a), _vec3(b), float(r))
@@ -220,26 +222,19 @@ class DebugStream:
             plan = self._plan
         return DebugFrame(
             arm=self.arm,
-            seq=cycles,
+            seq=c.cycles,
             stamp_ns=time.time_ns(),
-            t=t,
+            t=c.t,
             q=tuple(float(v) for v in model.q),
             capsules=capsules,
             tcp=_vec3(model.tcp_position()),
-            reference=_vec3(reference),
-            pairs=self._pairs(policy),
+            reference=_vec3(c.reference),
+            pairs=self._pairs(c.policy),
             d_safe=self.d_safe,
             d_influence=self.d_influence,
             base=self.base,
             plan=plan,
-            status=self._latest_status(
-                policy=policy,
-                decision=decision,
-                run_log=run_log,
-                misses=misses,
-                cycles=cycles,
-                duration_s=duration_s,
-            ),
+            status=self._latest_status(c),
         )
 
     def _pairs(
@@ -274,47 +269,24 @@ class DebugStream:
             )
         )
 
-    def _latest_status(
-        self,
-        *,
-        policy: CyclePolicy,
-        decision: CycleDecision,
-        run_log: CycleLog,
-        misses: int,
-        cycles: int,
-        duration_s: float,
-    ) -> dict[str, float | bool | None]:
+    def _latest_status(self, c: CycleInputs) -> dict[str, float | bool | None]:
         """The window's figures every :data:`_STATUS_EVERY` frames, flags always."""
         if self._status_cache is None or not self.published % _STATUS_EVERY:
-            self._status_cache = self._status(
-                policy=policy,
-                decision=decision,
-                run_log=run_log,
-                misses=misses,
-                cycles=cycles,
-                duration_s=duration_s,
-            )
+            self._status_cache = self._status(c)
+        decision = c.decision
         status = dict(self._status_cache)
         status["stale"] = bool(decision.stale)
         status["blocked"] = bool(decision.blocked)
         status["d_min_m"] = _finite_or_none(decision.d_min)
         return status
 
-    def _status(
-        self,
-        *,
-        policy: CyclePolicy,
-        decision: CycleDecision,
-        run_log: CycleLog,
-        misses: int,
-        cycles: int,
-        duration_s: float,
-    ) -> dict[str, float | bool | None]:
+    def _status(self, c: CycleInputs) -> dict[str, float | bool | None]:
         # Sorting 500 numbers costs ~5 µs; numpy's nan-aware percentiles cost
         # 40-100 µs each, so the window's statistics are taken by hand.
-        rows = run_log.rows
+        decision, policy = c.decision, c.policy
+        rows = c.run_log.rows
         recent = slice(max(0, rows - _WINDOW), rows)
-        columns = run_log.columns
+        columns = c.run_log.columns
         period = _finite_sorted(columns["period_us"][recent])
         latency = _finite_sorted(columns["latency_us"][recent])
         compute = _finite_sorted(columns["compute_us"][recent])
@@ -340,9 +312,9 @@ class DebugStream:
             "infeasible": float(policy.safety.infeasible_cycles)
             if policy.safety is not None
             else 0.0,
-            "misses": float(misses),
-            "cycles": float(cycles),
-            "duration_s": duration_s,
+            "misses": float(c.misses),
+            "cycles": float(c.cycles),
+            "duration_s": c.duration_s,
         }
 
 
