@@ -39,8 +39,11 @@ Theory of operation
    a busy thread). Every other miss is *ours*. Stalls shorter than the
    probe's threshold and waits under 1 ms are not seen, so the attribution
    errs against the program.
-4. Cycle instants: ``cycles.npz`` has no wall or monotonic instant per cycle.
-   ``period_us`` is the exact monotonic difference between consecutive state
+4. Cycle instants: ``cycles.npz``'s ``wall_s`` (the wall clock when the
+   command went out) less ``compute_us`` places each state's arrival on the
+   probe's clock (:func:`deploy.soak.analysis.cycle_instants_ns`). A log
+   without ``wall_s`` (older runs) is rebuilt instead: ``period_us`` is the
+   exact monotonic difference between consecutive state
    arrivals (row 0: 0) and ``t[0]`` is how late the first cycle was after the
    shared start instant (the controller measures it on the wall clock), so
    ``r_i = start_at - (wall - mono) + t[0] + sum(period_us[:i+1])``: exact
