@@ -32,15 +32,18 @@ from tests.support.processes import REPO, free_port
 pytestmark = pytest.mark.timeout(240)
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-BLUE_OVER_RED = 40
+BLUE_OVER_RED = 20
 """The belief capsules are steel blue (viewer.scene), shaded from (70, 130, 180)
-to (130, 180, 210) in the page; nothing else on it is that blue."""
+to (130, 180, 210) in the page, and as pale as (200, 220, 235) while the page
+still fades in; nothing else on it is that blue. Calibrated on saved pages: an
+arm fading in 4209 such pixels, arms in full colour 4258-15545, a page with
+obstacles but no arm 0, a blank page 0 (at 40, the fading arm gave 3)."""
 ARM_PIXELS = 1500
-"""An arm in view covers ~5000 such pixels of the 960 x 640 page."""
+"""The least count that says an arm is in the 960 x 640 page."""
 
 
 def _screenshot(url: str, out: Path, profile: Path) -> subprocess.CompletedProcess[str]:
-    """A headless Chromium screenshot of ``url`` after 3 s of page time."""
+    """A headless Chromium screenshot of ``url`` after 4 s of page time."""
     assert CHROMIUM is not None
     return subprocess.run(
         [
@@ -58,7 +61,7 @@ def _screenshot(url: str, out: Path, profile: Path) -> subprocess.CompletedProce
             "--disable-sync",
             f"--user-data-dir={profile}",
             "--window-size=960,640",
-            "--virtual-time-budget=3000",
+            "--virtual-time-budget=4000",
             f"--screenshot={out}",
             url,
         ],
