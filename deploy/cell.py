@@ -273,16 +273,20 @@ def run_cell(
             processes.append(controller)
             controllers[arm.name] = controller
         if options.view:
-            view, url = start_view(
-                [feed_endpoint, *debug_endpoints.values(), *truth_endpoints.values()],
-                run_dir,
-                host=host,
-                port=options.view_port,
-                cell=cell.name,
+            processes.append(
+                start_view(
+                    [
+                        feed_endpoint,
+                        *debug_endpoints.values(),
+                        *truth_endpoints.values(),
+                    ],
+                    run_dir,
+                    host=host,
+                    port=options.view_port,
+                    status_stream=status_stream,
+                    cell=cell.name,
+                )
             )
-            processes.append(view)
-            status_stream.write(f"the live view: open {url} in a browser\n")
-            status_stream.flush()
         start_at_ns = open_gate(processes, list(controllers.values()))
         for name, controller in controllers.items():
             exit_codes[f"controller-{name}"] = controller.proc.wait()

@@ -539,15 +539,15 @@ def launch(
         )
         processes.append(controller)
         if options.view:
-            view, url = start_view(
-                [feed_endpoint, debug_endpoint],
-                run_dir,
-                host=host,
-                port=options.view_port,
+            processes.append(
+                start_view(
+                    [feed_endpoint, debug_endpoint],
+                    run_dir,
+                    host=host,
+                    port=options.view_port,
+                    status_stream=status_stream,
+                )
             )
-            processes.append(view)
-            status_stream.write(f"the live view: open {url} in a browser\n")
-            status_stream.flush()
         start_at_ns = open_gate(processes, [controller])
         if scenario.feed_freeze is not None:
             freeze = _FeedFreeze(feed.proc, start_at_ns, *scenario.feed_freeze)
@@ -622,14 +622,13 @@ def start_view(
     *,
     host: str,
     port: int,
+    status_stream: IO[str],
     cell: str = "default",
-) -> tuple[_Process, str]:
-    """Start the live view (``python -m viewer``) and wait until it serves.
+) -> _Process:
+    """Start the live view (``python -m viewer``), wait until it serves, say where.
 
-    Its log is ``run_dir/view.log`` and what it drew ``view_summary.json``.
-
-    Returns:
-        The process and the page's address.
+    Its log is ``run_dir/view.log`` and what it drew ``view_summary.json``; the
+    page's address goes to ``status_stream``.
     """
     view = _start(
         "view",
@@ -648,8 +647,10 @@ def start_view(
         run_dir / "view.log",
         None,
     )
-    line = _wait_ready(view)
-    return view, line.split("live view on ", 1)[-1].split(" ", 1)[0]
+    url = _wait_ready(view).split("live view on ", 1)[-1].split(" ", 1)[0]
+    status_stream.write(f"the live view: open {url} in a browser\n")
+    status_stream.flush()
+    return view
 
 
 def _merge(run_dir: Path) -> dict[str, Any]:

@@ -129,15 +129,20 @@ def test_a_run_with_the_view_draws_it_and_a_browser_shows_it(tmp_path: Path) -> 
     assert _belief_pixels(shot) > ARM_PIXELS, "no arm in the picture"
 
 
-def test_the_view_without_endpoints_says_how_to_get_them(tmp_path: Path) -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "viewer", "--run", str(tmp_path)],
+def _view(*args: str) -> subprocess.CompletedProcess[str]:
+    """``python -m viewer ARGS`` as a user runs it (60 s at most)."""
+    return subprocess.run(
+        [sys.executable, "-m", "viewer", *args],
         capture_output=True,
         text=True,
         timeout=60,
         cwd=REPO,
         check=False,
     )
+
+
+def test_the_view_without_endpoints_says_how_to_get_them(tmp_path: Path) -> None:
+    result = _view("--run", str(tmp_path))
     assert result.returncode == 2
     assert "no endpoints" in result.stderr
     assert "--view" in result.stderr
@@ -148,34 +153,12 @@ def test_the_view_on_a_taken_port_is_a_clear_error() -> None:
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         port = taken.getsockname()[1]
-        result = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "viewer",
-                "--connect",
-                f"tcp/127.0.0.1:{free_port()}",
-                "--port",
-                str(port),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            cwd=REPO,
-            check=False,
-        )
+        result = _view("--connect", f"tcp/127.0.0.1:{free_port()}", "--port", str(port))
     assert result.returncode == 1
     assert f"cannot serve the view on 127.0.0.1:{port}" in result.stderr
 
 
 def test_the_view_refuses_a_remote_address_unless_told() -> None:
-    result = subprocess.run(
-        [sys.executable, "-m", "viewer", "--connect", "tcp/10.1.2.3:7447"],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        cwd=REPO,
-        check=False,
-    )
+    result = _view("--connect", "tcp/10.1.2.3:7447")
     assert result.returncode == 2
     assert "not a loopback address: tcp/10.1.2.3:7447" in result.stderr
