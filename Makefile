@@ -155,7 +155,8 @@ bench-faultproxy: $(DEV_STAMP)
 	$(BIN)/python tests/bench/bench_faultproxy.py $(ARGS)
 
 # The whole comparison: every strategy, layer on and off, Modes I-III, three
-# repetitions (hours: ARGS='--modes I --repeats 1' for a quick one).
+# repetitions (hours: ARGS='--modes I --repeats 1' for a quick one; a stopped
+# one goes on with ARGS='--out DIR --resume')
 COMPARE_ARGS ?= --modes I,II,III --safety both --repeats 3
 compare: kernels
 	$(BIN)/python -m deploy.compare $(COMPARE_ARGS) $(ARGS)

@@ -38,13 +38,14 @@ import io
 import json
 import logging
 import math
+import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Final
+from typing import IO, Any, Final
 
 import matplotlib
 
@@ -580,6 +581,152 @@ def write_plots(
     return written
 
 
+ROW_FILE: Final = "row.json"
+"""Each finished run's row, in its run directory: what ``--resume`` keeps."""
+
+Planned = tuple[RunSpec, str, float]
+"""A run of the comparison: its spec, robot name and task duration [s]."""
+RunOne = Callable[[RunSpec, Path], dict[str, Any]]
+"""Runs one spec into a directory and returns the run's summary."""
+
+
+def plan(
+    available: Sequence[tuple[str, str, float]],
+    strategies: Sequence[str],
+    modes: Sequence[str],
+    settings: Sequence[bool],
+    repeats: int,
+) -> list[Planned]:
+    """Every run of the comparison, in the order they are run.
+
+    Repetition outermost, then mode: a comparison cut short (hours of
+    runs) holds whole repetitions of whole modes. The layer on and off of a
+    cell run back to back, so each pair meets the same machine load.
+
+    Args:
+        available: ``(scenario, robot, duration_s)`` of each scenario.
+        strategies: Strategy names.
+        modes: Avoidance modes.
+        settings: Safety layer settings (True: on).
+        repeats: Repetitions of each cell, >= 1.
+    """
+    return [
+        (RunSpec(name, strategy, mode, safety, rep), robot, duration)
+        for rep in range(1, repeats + 1)
+        for mode in modes
+        for name, robot, duration in available
+        for strategy in strategies
+        for safety in settings
+    ]
+
+
+def _write_json(path: Path, value: Any) -> None:
+    """Write JSON through a temporary file, so a reader never sees half of it."""
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(value, fh, indent=2)
+        fh.write("\n")
+    tmp.replace(path)
+
+
+def _finished_row(run_dir: Path) -> dict[str, Any] | None:
+    """The row a finished run left, or None (never run, cut short, unreadable)."""
+    try:
+        row = json.loads((run_dir / ROW_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return row if isinstance(row, dict) else None
+
+
+def run_all(
+    specs: Sequence[Planned],
+    out: Path,
+    run_one: RunOne,
+    *,
+    margin_m: float = DEFAULT_MARGIN_M,
+    resume: bool = False,
+    status_stream: IO[str] = sys.stdout,
+) -> list[dict[str, Any]]:
+    """Run the planned runs into ``out`` and return their rows, in plan order.
+
+    Each run's row goes to ``<run>/row.json`` and ``out/compare.json`` is
+    rewritten after every run, so a comparison stopped at any point (it takes
+    hours) has every finished run on disk. With ``resume`` the runs that
+    already have a row are read back instead of run again; a run directory
+    without one (a run cut short) is emptied and run again.
+
+    Args:
+        specs: The plan (:func:`plan`).
+        out: The comparison's directory.
+        run_one: Runs one spec (:func:`_launch_spec`; tests pass a fake).
+        margin_m: The clearance margin of the metrics [m].
+        resume: Keep the finished runs already in ``out``.
+        status_stream: Where the progress line goes.
+    """
+    rows: list[dict[str, Any]] = []
+    ran = 0
+    ran_s = 0.0
+    for i, (spec, robot, duration) in enumerate(specs, 1):
+        run_dir = out / spec.label
+        kept = _finished_row(run_dir) if resume else None
+        if kept is not None:
+            rows.append(kept)
+            continue
+        if run_dir.exists():
+            shutil.rmtree(run_dir)
+        started = time.monotonic()
+        try:
+            summary = run_one(spec, run_dir)
+        except (RuntimeError, OSError) as exc:
+            summary = {"controller_exit_code": None, "error": str(exc)}
+        row = _row(spec, robot, run_dir, summary, duration=duration, margin_m=margin_m)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        _write_json(run_dir / ROW_FILE, row)
+        rows.append(row)
+        _write_json(out / "compare.json", rows)
+        took = time.monotonic() - started
+        ran += 1
+        ran_s += took
+        left_s = ran_s / ran * (len(specs) - i)
+        print(
+            f"[{i}/{len(specs)}] {spec.label}: "
+            f"clearance {_fmt(row['min_clearance_m'], 1e3)} mm, contacts "
+            f"{row['contacts']}, goal {'yes' if row['goal_reached'] else 'no'}, "
+            f"compute p99 {_fmt((row['compute_us'] or {}).get('p99'), 1, 0)} µs "
+            f"({took:.0f} s, about {left_s / 60:.0f} min left)",
+            file=status_stream,
+            flush=True,
+        )
+    _write_json(out / "compare.json", rows)
+    return rows
+
+
+def _launch_spec(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+    """One networked run of ``spec`` (a single arm or a cell), its summary."""
+    if spec.scenario.startswith(CELL_PREFIX):
+        return run_cell(
+            CellOptions(
+                cell=spec.scenario.removeprefix(CELL_PREFIX),
+                mode=spec.mode,
+                strategy=spec.strategy,
+                out=str(run_dir),
+                controller_args=spec.controller_args,
+            ),
+            status_stream=io.StringIO(),
+        )
+    return launch(
+        RunOptions(
+            scenario=spec.scenario,
+            mode=spec.mode,
+            strategy=spec.strategy,
+            out=str(run_dir),
+            plots=False,
+            controller_args=spec.controller_args,
+        ),
+        status_stream=io.StringIO(),
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the comparison; 0 when every run ran (whatever its outcome)."""
     p = argparse.ArgumentParser(
@@ -591,7 +738,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "  python -m deploy.compare                         # everything, mode I\n"
         "  python -m deploy.compare --scenarios case2,case3 --strategies "
         "clik_repulsive\n"
-        "  python -m deploy.compare --modes I,II,III --out /tmp/cmp\n",
+        "  python -m deploy.compare --modes I,II,III --out /tmp/cmp\n"
+        "  python -m deploy.compare --modes I,II,III --out /tmp/cmp --resume"
+        "   # go on after a stop\n",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenarios", help="comma list (default: the comparison set)")
@@ -613,9 +762,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("--margin", type=float, default=DEFAULT_MARGIN_M, help="[m]")
     p.add_argument("--out", metavar="DIR", help="default runs/compare/<timestamp>")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="--out DIR holds part of this comparison (one stopped early): keep "
+        "its finished runs, run the rest",
+    )
     p.add_argument("--runs-root", default="runs/compare", metavar="DIR")
     p.add_argument("--log-level", default="WARNING")
     args = p.parse_args(argv)
+    if args.resume and not args.out:
+        p.error("--resume needs --out DIR, the comparison to continue")
+    if args.repeats < 1:
+        p.error("--repeats must be >= 1")
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
     scenarios = args.scenarios.split(",") if args.scenarios else list(COMPARISON_SET)
     strategies = args.strategies.split(",") if args.strategies else list_strategies()
@@ -638,62 +797,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"skip {name}: {exc}")  # noqa: T201
             continue
         available.append((name, scenario.robot, scenario.duration_s))
-    if args.repeats < 1:
-        p.error("--repeats must be >= 1")
     settings = {"on": (True,), "off": (False,), "both": (True, False)}[args.safety]
-    specs = [
-        (RunSpec(name, strategy, mode, safety, rep), robot, duration)
-        for name, robot, duration in available
-        for strategy in strategies
-        for mode in modes
-        for safety in settings
-        for rep in range(1, args.repeats + 1)
-    ]
-    rows: list[dict[str, Any]] = []
-    for i, (spec, robot, duration) in enumerate(specs, 1):
-        run_dir = out / spec.label
-        started = time.monotonic()
-        try:
-            if spec.scenario.startswith(CELL_PREFIX):
-                summary = run_cell(
-                    CellOptions(
-                        cell=spec.scenario.removeprefix(CELL_PREFIX),
-                        mode=spec.mode,
-                        strategy=spec.strategy,
-                        out=str(run_dir),
-                        controller_args=spec.controller_args,
-                    ),
-                    status_stream=io.StringIO(),
-                )
-            else:
-                summary = launch(
-                    RunOptions(
-                        scenario=spec.scenario,
-                        mode=spec.mode,
-                        strategy=spec.strategy,
-                        out=str(run_dir),
-                        plots=False,
-                        controller_args=spec.controller_args,
-                    ),
-                    status_stream=io.StringIO(),
-                )
-        except (RuntimeError, OSError) as exc:
-            summary = {"controller_exit_code": None, "error": str(exc)}
-        row = _row(
-            spec, robot, run_dir, summary, duration=duration, margin_m=args.margin
-        )
-        rows.append(row)
-        print(  # noqa: T201 (the status line)
-            f"[{i}/{len(specs)}] {spec.label}: "
-            f"clearance {_fmt(row['min_clearance_m'], 1e3)} mm, contacts "
-            f"{row['contacts']}, goal {'yes' if row['goal_reached'] else 'no'}, "
-            f"compute p99 {_fmt((row['compute_us'] or {}).get('p99'), 1, 0)} µs "
-            f"({time.monotonic() - started:.0f} s)",
-            flush=True,
-        )
-    with open(out / "compare.json", "w", encoding="utf-8") as fh:
-        json.dump(rows, fh, indent=2)
-        fh.write("\n")
+    specs = plan(available, strategies, modes, settings, args.repeats)
+    rows = run_all(specs, out, _launch_spec, margin_m=args.margin, resume=args.resume)
     if skipped:
         with open(out / "skipped.json", "w", encoding="utf-8") as fh:
             json.dump(skipped, fh, indent=2)

@@ -1,7 +1,9 @@
-"""The comparison's metrics, on synthetic per-cycle logs."""
+"""The comparison: its metrics on synthetic per-cycle logs, its run order, resume."""
 
 from __future__ import annotations
 
+import io
+import json
 from pathlib import Path
 from typing import Any
 
@@ -9,7 +11,10 @@ import numpy as np
 import pytest
 
 from deploy.compare import (
+    RunSpec,
     cell_metrics,
+    plan,
+    run_all,
     run_metrics,
     time_to_goal,
     write_markdown,
@@ -134,3 +139,79 @@ def test_cell_metrics_take_the_worst_arm(tmp_path: Path) -> None:
     assert m["contacts"] == 1
     assert m["goal_reached"] is False
     assert m["path_deviation_m"]["max"] == pytest.approx(0.01)
+
+
+def test_plan_runs_whole_repetitions_first_and_pairs_the_layer() -> None:
+    specs = plan(
+        [("case2", "ur5e", 5.0), ("pinch", "ur5e", 5.0)],
+        ["a", "b"],
+        ["I", "II"],
+        (True, False),
+        3,
+    )
+    assert len(specs) == 2 * 2 * 2 * 2 * 3
+    assert len({s.label for s, _, _ in specs}) == len(specs)
+    reps = [s.rep for s, _, _ in specs]
+    assert reps == sorted(reps)  # a stop leaves whole repetitions
+    first = [s for s, _, _ in specs if s.rep == 1]
+    assert [s.mode for s in first] == sorted(s.mode for s in first)
+    for on, off in zip(specs[::2], specs[1::2], strict=True):
+        assert on[0].safety and not off[0].safety
+        assert (on[0].scenario, on[0].strategy) == (off[0].scenario, off[0].strategy)
+
+
+class _StoppedError(Exception):
+    """The comparison stopped by hand (Ctrl-C) in the middle of a run."""
+
+
+def test_run_all_writes_as_it_goes_and_resumes(tmp_path: Path) -> None:
+    specs = plan([("case2", "ur5e", 5.0)], ["a", "b"], ["I"], (True, False), 1)
+    calls: list[str] = []
+    stop_in_last = [True]
+
+    def run_one(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        calls.append(spec.label)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if spec.strategy == "b" and not spec.safety and stop_in_last:
+            stop_in_last.clear()
+            # The comparison is stopped during its last run: compare.json
+            # already holds the three finished ones.
+            done = json.loads((tmp_path / "compare.json").read_text("utf-8"))
+            assert [r["strategy"] for r in done] == ["a", "a", "b"]
+            (run_dir / "cycles.npz").write_bytes(b"half")
+            raise _StoppedError
+        return {"controller_exit_code": 0, "goal_reached": True}
+
+    with pytest.raises(_StoppedError):
+        run_all(specs, tmp_path, run_one, status_stream=io.StringIO())
+    assert not (tmp_path / specs[3][0].label / "row.json").exists()
+
+    calls.clear()
+    status = io.StringIO()
+    rows = run_all(specs, tmp_path, run_one, resume=True, status_stream=status)
+    assert calls == [specs[3][0].label]  # only the one cut short runs again
+    assert not (tmp_path / specs[3][0].label / "cycles.npz").exists()  # emptied
+    assert [(r["strategy"], r["safety"]) for r in rows] == [
+        ("a", True),
+        ("a", False),
+        ("b", True),
+        ("b", False),
+    ]
+    assert json.loads((tmp_path / "compare.json").read_text("utf-8")) == rows
+    assert "[4/4] case2-b-I-raw-r1" in status.getvalue()
+    assert "min left" in status.getvalue()
+
+    calls.clear()
+    run_all(specs, tmp_path, run_one, status_stream=io.StringIO())
+    assert len(calls) == 4  # without resume everything runs again
+
+
+def test_run_all_counts_a_run_that_could_not_start(tmp_path: Path) -> None:
+    specs = plan([("case2", "ur5e", 5.0)], ["a"], ["I"], (True,), 1)
+
+    def run_one(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        raise OSError("port taken")
+
+    (row,) = run_all(specs, tmp_path, run_one, status_stream=io.StringIO())
+    assert row["exit_code"] is None and row["goal_reached"] is False
+    assert (tmp_path / specs[0][0].label / "row.json").exists()
