@@ -145,12 +145,6 @@ def _orientation_error(r: np.ndarray[Any, Any], r_d: np.ndarray[Any, Any]) -> fl
     return math.acos(min(1.0, max(-1.0, cos)))
 
 
-def _prepare_policy(policy: CyclePolicy) -> None:
-    """The strategy's one-off set-up (``prepare(model)``), then the policy's."""
-    policy.step.strategy.prepare(policy.step.model)
-    policy.prepare()
-
-
 class _Run:
     """One controller run: the objects and counters of :func:`run`."""
 
@@ -448,11 +442,11 @@ class _Run:
         q = np.asarray(state.q, dtype=np.float64)
         qd = np.asarray(state.qd, dtype=np.float64)
         self.model.update(q)
-        _prepare_policy(self.policy)
+        self.policy.prepare()
         warm_model = RobotModel.from_description(self.description)
         warm_model.update(q)
         warm = self._new_policy(warm_model)
-        _prepare_policy(warm)
+        warm.prepare()
         self._warm_up(warm, q, qd)
 
     def _warm_up(self, policy: CyclePolicy, q: Any, qd: Any) -> None:

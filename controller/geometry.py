@@ -8,8 +8,10 @@ obstacles, ``m`` capsules) as arrays, computed without any Jacobian. Indexing
 the scene (``scene[i]``) builds one :class:`DistancePair` with the linear
 Jacobian ``J_p`` of its robot point, so a strategy pays for Jacobians only of
 the pairs it uses (the paper's method needs one: the critical pair). The scene
-is a ``Sequence[DistancePair]``; :func:`compute_pairs` returns all pairs with
-their Jacobians as a list.
+is a ``Sequence[DistancePair]`` and the one type strategies are handed; it
+also carries the arm's own pairs (:attr:`DistanceScene.self_pairs`) when built
+with a self pair set. :func:`compute_pairs` returns all pairs with their
+Jacobians as a list.
 
 The robot point ``P_r`` (paper §2)
 ----------------------------------
@@ -80,10 +82,11 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Iterator, Sequence
-from typing import Final, NamedTuple, overload
+from typing import Final, NamedTuple, Protocol, overload
 
 import coal
 import numpy as np
+import numpy.typing as npt
 import pinocchio as pin
 
 from controller import native
@@ -97,6 +100,8 @@ __all__ = [
     "DistanceScene",
     "SceneBuilder",
     "SegmentCase",
+    "SelfPairSet",
+    "SelfPairs",
     "StaleSceneError",
     "compute_pairs",
     "compute_scene",
@@ -346,6 +351,40 @@ def _perpendicular(axis: Vector) -> Vector:
 
 
 # ------------------------------------------------------------ the scene
+class SelfPairs(Protocol):
+    """The arm's own capsule pairs at one ``q``, as a scene carries them.
+
+    :class:`controller.self_collision.SelfDistanceScene` is the one
+    implementation; this module names only what the strategies read, so the
+    distance layer does not depend on the self-collision one.
+    """
+
+    model: RobotModel
+    d: Vector
+    """Surface clearance of each pair [m], shape (S,)."""
+    a: IndexArray
+    """Capsule index of each pair's first capsule, shape (S,)."""
+    b: IndexArray
+    """Capsule index of each pair's second capsule, shape (S,)."""
+
+    @property
+    def d_min(self) -> float:
+        """Smallest self clearance [m]; ``inf`` without pairs."""
+        ...
+
+    def gradient_rows(self, indices: npt.ArrayLike | None = None) -> Matrix:
+        """Clearance gradients ``u^T (J_a - J_b)`` of the given pairs, (k, n)."""
+        ...
+
+
+class SelfPairSet(Protocol):
+    """A selected set of self pairs, measured at the model's current ``q``."""
+
+    def scene(self) -> SelfPairs:
+        """Every pair of the set at the model's current ``q``."""
+        ...
+
+
 class DistanceScene(Sequence[DistancePair]):
     r"""Every (obstacle, capsule) pair at one ``q``, as arrays; pairs on demand.
 
@@ -371,6 +410,10 @@ class DistanceScene(Sequence[DistancePair]):
         obstacle_speed: Obstacle speeds [m/s], shape (N,).
         model: The model the scene was computed with.
         generation: ``model.generation`` at computation.
+
+    The arm's own pairs come with it (:attr:`self_pairs`) when the scene was
+    built with the arm's self pair set: the strategies that avoid
+    self-collision read them here, measured once per cycle for all.
     """
 
     def __init__(
@@ -388,6 +431,7 @@ class DistanceScene(Sequence[DistancePair]):
         obstacle_velocity: Matrix,
         obstacle_speed: Vector | None = None,
         explicit: dict[int, tuple[Vector, Vector]] | None = None,
+        own: SelfPairSet | None = None,
     ) -> None:
         """Wrap computed arrays; use :class:`SceneBuilder` instead.
 
@@ -405,6 +449,8 @@ class DistanceScene(Sequence[DistancePair]):
             obstacle_speed: Their norms [m/s], shape (N,); computed if None.
             explicit: ``{pair index: (normal, p_obstacle)}`` for pairs whose
                 vectors do not follow from the swept-sphere form (boxes).
+            own: The arm's self pair set, measured at this ``q`` on the first
+                read of :attr:`self_pairs` (None: the scene has none).
         """
         m = len(model.capsule_names)
         self.model = model
@@ -428,10 +474,17 @@ class DistanceScene(Sequence[DistancePair]):
         self._rho = rho
         self._explicit = explicit or {}
         self._vectors: tuple[Matrix, Matrix, Matrix] | None = None
+        self._own = own
+        self._self_scene: SelfPairs | None = None
 
     @classmethod
-    def empty(cls, model: RobotModel) -> DistanceScene:
-        """A scene without obstacles (no pairs) at the model's current ``q``."""
+    def empty(cls, model: RobotModel, own: SelfPairSet | None = None) -> DistanceScene:
+        """A scene without obstacles (no pairs) at the model's current ``q``.
+
+        Args:
+            model: The updated model.
+            own: The arm's self pair set (:attr:`self_pairs`), or None.
+        """
         m = len(model.capsule_names)
         zeros = np.zeros((0, m))
         return cls(
@@ -445,10 +498,40 @@ class DistanceScene(Sequence[DistancePair]):
             rho=np.zeros(0),
             obstacle_ids=np.zeros(0, dtype=np.intp),
             obstacle_velocity=np.zeros((0, 3)),
+            own=own,
         )
 
     def __len__(self) -> int:
         return int(self.d.shape[0])
+
+    @property
+    def self_pairs(self) -> SelfPairs | None:
+        """The arm's own capsule pairs at this scene's ``q``, or None.
+
+        None when the scene was built without the arm's self pair set
+        (:class:`SceneBuilder`'s ``self_collision``). Measured on the first
+        read and kept: every reader of one cycle shares one measurement.
+
+        Raises:
+            StaleSceneError: If the model moved on before the first read.
+        """
+        if self._own is None:
+            return None
+        if self._self_scene is None:
+            if self.model.generation != self.generation:
+                raise StaleSceneError(self.generation, self.model.generation)
+            self._self_scene = self._own.scene()
+        return self._self_scene
+
+    def pair_names(self, index: int) -> tuple[str, int]:
+        """Capsule name and obstacle feed id of pair ``index``, without its Jacobian."""
+        j, k = divmod(index, self._m)
+        return self.model.capsule_names[k], int(self.obstacle_ids[j])
+
+    def within(self, distance: float) -> list[int]:
+        """Indices of the pairs closer than ``distance`` [m] (surface), ascending."""
+        indices: list[int] = np.flatnonzero(self.d < distance).tolist()
+        return indices
 
     @property
     def segments(self) -> CapsuleSegments:
@@ -745,10 +828,15 @@ class SceneBuilder:
 
     Args:
         model: The robot model whose capsules are measured.
+        self_collision: The arm's self pair set, delivered in every scene
+            (:attr:`DistanceScene.self_pairs`); None: scenes without.
     """
 
-    def __init__(self, model: RobotModel) -> None:
+    def __init__(
+        self, model: RobotModel, self_collision: SelfPairSet | None = None
+    ) -> None:
         self.model = model
+        self.self_collision = self_collision
         self._boxes: dict[tuple[float, ...], coal.Box] = {}
         self._request = coal.DistanceRequest()
         self._request.enable_signed_distance = True
@@ -774,7 +862,7 @@ class SceneBuilder:
         model = self.model
         count = len(obstacles)
         if count == 0:
-            return DistanceScene.empty(model)
+            return DistanceScene.empty(model, self.self_collision)
         seg = model.capsule_segments()
         m = seg.p0.shape[0]
         table = self._table(obstacles)
@@ -818,6 +906,7 @@ class SceneBuilder:
             obstacle_velocity=table.velocity,
             obstacle_speed=table.speed,
             explicit=explicit,
+            own=self.self_collision,
         )
 
     def _table(self, obstacles: Sequence[Obstacle]) -> _ObstacleTable:
@@ -1002,17 +1091,22 @@ def _capsule_pairs(
     return s, t, d_o
 
 
-def compute_scene(model: RobotModel, obstacles: Sequence[Obstacle]) -> DistanceScene:
+def compute_scene(
+    model: RobotModel,
+    obstacles: Sequence[Obstacle],
+    self_collision: SelfPairSet | None = None,
+) -> DistanceScene:
     """Distances of every capsule to every obstacle (a one-off :class:`SceneBuilder`).
 
     Args:
         model: The robot model, updated to the current ``q``.
         obstacles: The obstacles in the base frame.
+        self_collision: The arm's self pair set, for :attr:`DistanceScene.self_pairs`.
 
     Returns:
         The scene: ``len(obstacles) * m`` pairs, obstacle-major.
     """
-    return SceneBuilder(model)(obstacles)
+    return SceneBuilder(model, self_collision)(obstacles)
 
 
 def compute_pairs(

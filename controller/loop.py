@@ -7,8 +7,12 @@ outside its arguments: it updates the model to the measured ``q`` (one FK
 pass, :meth:`~controller.model.RobotModel.update`), measures every capsule
 against every obstacle (:class:`~controller.geometry.SceneBuilder`, no
 Jacobians), and asks the strategy for the joint velocity; the strategy builds
-Jacobians only for the pairs it uses. There is no clock, no I/O and no state
-carried between cycles other than reusable buffers, so the same object runs
+Jacobians only for the pairs it uses. The scene carries the arm's own pairs
+(:attr:`~controller.geometry.DistanceScene.self_pairs`), measured on first
+read: the strategies that avoid self-collision and the safety layer share one
+self pair set, selected once at the start configuration (:meth:`prepare`).
+There is no clock, no I/O and no state carried between cycles other than
+reusable buffers and that set, so the same object runs
 the networked loop (``controller.app``) and the in-process simulation
 (:mod:`controller.simulate`).
 """
@@ -21,6 +25,7 @@ import numpy.typing as npt
 
 from controller.geometry import DistanceScene, SceneBuilder
 from controller.model import RobotModel
+from controller.self_collision import SelfCollision
 from controller.strategies.base import (
     AvoidanceStrategy,
     KinematicState,
@@ -38,14 +43,41 @@ class ControlStep:
     Args:
         model: The robot model (updated in place each cycle).
         strategy: The avoidance strategy.
+        self_collision: The arm's self pair set; None selects it from the
+            model at :meth:`prepare` (or the first cycle), at that ``q``.
     """
 
-    def __init__(self, model: RobotModel, strategy: AvoidanceStrategy) -> None:
+    def __init__(
+        self,
+        model: RobotModel,
+        strategy: AvoidanceStrategy,
+        self_collision: SelfCollision | None = None,
+    ) -> None:
         self.model = model
         self.strategy = strategy
-        self._builder = SceneBuilder(model)
+        self._own = self_collision
+        self._builder = SceneBuilder(model, self_collision)
         self._scene: DistanceScene | None = None
         self._kin: KinematicState | None = None
+
+    @property
+    def self_collision(self) -> SelfCollision:
+        """The arm's self pair set, selected at the model's ``q`` on first use."""
+        own = self._own
+        if own is None:
+            own = SelfCollision.for_model(self.model, q_start=self.model.q)
+            self._own = own
+            self._builder.self_collision = own
+        return own
+
+    def prepare(self) -> None:
+        """The one-off set-up, before the first cycle (model at the start ``q``).
+
+        Selects the self pairs (tens of milliseconds: sampled configurations)
+        and runs the strategy's own set-up, outside the real-time path.
+        """
+        _ = self.self_collision
+        self.strategy.prepare(self.model)
 
     @property
     def last_scene(self) -> DistanceScene | None:
@@ -77,6 +109,8 @@ class ControlStep:
         """
         model = self.model
         model.update(q)
+        if self._own is None:
+            _ = self.self_collision  # selected at the first q (no prepare)
         kin = KinematicState.from_model(model)
         self._kin = kin
         scene = self._builder(obstacles)

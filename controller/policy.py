@@ -557,8 +557,10 @@ class CyclePolicy:
         guard: The command guard (its ``previous`` is the acceleration base).
         safety: The safety layer; None runs the raw method (``--safety off``).
         params: The rules' parameters.
-        self_collision: Self pairs for the layer; None builds them from the
-            model at the first cycle (for robots that have any).
+
+    The layer's self pairs are the step's
+    (:attr:`~controller.loop.ControlStep.self_collision`), the very set the
+    strategies read in the scene.
 
     Attributes:
         stale_cycles: Cycles with stale obstacle data.
@@ -574,13 +576,11 @@ class CyclePolicy:
         guard: CommandGuard,
         safety: SafetyLayer | None,
         params: PolicyParams | None = None,
-        self_collision: SelfCollision | None = None,
     ) -> None:
         self.step = step
         self.guard = guard
         self.safety = safety
         self.params = params if params is not None else PolicyParams()
-        self._self = self_collision
         self._self_slack_m = -1.0
         """How far the nearest self pair is known to be outside the influence
         distance [m], shrunk every cycle by what the arm's motion may take off
@@ -608,10 +608,8 @@ class CyclePolicy:
         return float(scene.obstacle_speed[j])
 
     def prepare(self) -> None:
-        """Select the self pairs now (at the model's ``q``), not in a cycle."""
-        if self.safety is not None and self._self is None:
-            model = self.step.model
-            self._self = SelfCollision.for_model(model, q_start=model.q)
+        """The step's one-off set-up now (self pairs, strategy), not in a cycle."""
+        self.step.prepare()
 
     def reset(self, qd_measured: npt.ArrayLike) -> None:
         """The next command ramps from the arm's measured velocity [rad/s].
@@ -629,10 +627,8 @@ class CyclePolicy:
         times the sum of this cycle's largest joint speeds): while slack is
         left, no self pair can be in range and none is measured.
         """
-        model = self.step.model
-        if self._self is None:
-            self._self = SelfCollision.for_model(model, q_start=model.q)
-        if not len(self._self.a):
+        own = self.step.self_collision
+        if not len(own.a):
             return None
         # This cycle's command differs from the last by at most qdd_max dt.
         speed = self.guard.previous
@@ -643,7 +639,7 @@ class CyclePolicy:
         self._self_slack_m -= self._self_shrink_m
         if self._self_slack_m > 0.0:
             return None
-        return self._self
+        return own
 
     def _measured_self(self, d_self: float, d_influence: float) -> None:
         """Keep the slack of the least self distance ``d_self`` just measured."""

@@ -11,9 +11,11 @@ no clock and does no I/O; ``dt`` is passed in for strategies that need it.
 * :class:`TaskReference`: the planned TCP pose and twist at this instant
   (``p_d``, ``R_d``, ``v_d``, ``w_d``; the ``x_dot`` of the paper's eq. 7 is
   ``[v_d; w_d]``).
-* The scene: a ``Sequence[DistancePair]``, in practice a
-  :class:`~controller.geometry.DistanceScene`, whose arrays give all distances
-  cheaply and whose items build a pair with its Jacobian on demand.
+* The scene: a :class:`~controller.geometry.DistanceScene`, whose arrays give
+  every robot-obstacle distance cheaply, whose items build a pair with its
+  Jacobian on demand, and which carries the arm's own pairs
+  (:attr:`~controller.geometry.DistanceScene.self_pairs`) for the strategies
+  that avoid self-collision.
 * :class:`StepResult`: the command ``qd`` and diagnostics.
 
 Frames: everything is in the robot base frame; units SI.
@@ -22,13 +24,12 @@ Frames: everything is in the robot base frame; units SI.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 
 from controller.arrays import Matrix, Vector
-from controller.geometry import DistancePair
+from controller.geometry import DistanceScene
 from controller.model import RobotModel
 from controller.strategies.params import Mode
 
@@ -169,7 +170,7 @@ class AvoidanceStrategy(Protocol):
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         """Compute one cycle's joint velocity.
@@ -177,7 +178,7 @@ class AvoidanceStrategy(Protocol):
         Args:
             kin: The robot's state (the model is updated to ``kin.q``).
             task: The planned TCP pose and twist for this instant.
-            scene: All distance pairs at ``kin.q``.
+            scene: Every robot-obstacle pair at ``kin.q``, and the self pairs.
             dt: Control period [s].
 
         Returns:

@@ -125,7 +125,6 @@ Deviations:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Final
 
@@ -133,7 +132,7 @@ import numpy as np
 
 from controller import native
 from controller.arrays import Matrix, Vector
-from controller.geometry import DistancePair, DistanceScene
+from controller.geometry import DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik import (
@@ -419,7 +418,7 @@ class ClikRepulsive:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         r"""Joint velocity of eq. 7, 9 or 11 (by mode), saturated.
@@ -427,8 +426,7 @@ class ClikRepulsive:
         Args:
             kin: Robot state; ``kin.J`` is ``[J_p; J_r]`` (eq. 1).
             task: ``P_d, R_d`` and ``x_dot = [v_d; w_d]``.
-            scene: Distance pairs (a :class:`DistanceScene` is vectorised;
-                any sequence of pairs works).
+            scene: The obstacle pairs at ``kin.q``.
             dt: Control period [s] (unused: the law is a velocity law).
 
         Returns:
@@ -437,12 +435,9 @@ class ClikRepulsive:
         del dt
         p = self.params
         limit = self.joint_speed_limit(kin.model)
-        if isinstance(scene, DistanceScene) or not scene:
-            # Any empty sequence too: no obstacle gives the same bits as
-            # obstacles out of range (the conformance tests hold that).
-            fast = self._compiled_step(kin, task, scene, limit)
-            if fast is not None:
-                return fast
+        fast = self._compiled_step(kin, task, scene, limit)
+        if fast is not None:
+            return fast
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         x_dot = np.concatenate([task.v_d, task.w_d])
         qd_clik, lam = dls_solve(kin.J, x_dot + self._k * e, p.epsilon, p.lambda_max)
@@ -458,7 +453,7 @@ class ClikRepulsive:
         index, d, r, d_min = self._critical(scene)
         a_v = activation(d, r, p.d_full)
         if a_v == 0.0:
-            pair_capsule, pair_obstacle = _pair_names(scene, index)
+            pair_capsule, pair_obstacle = scene.pair_names(index)
             return StepResult(
                 qd=qd_nominal,
                 qd_nominal=qd_nominal,
@@ -494,7 +489,7 @@ class ClikRepulsive:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: DistanceScene | Sequence[DistancePair],
+        scene: DistanceScene,
         limit: Vector,
     ) -> StepResult | None:
         """:meth:`step` in one compiled pass (``kernels.clik_step``), or None.
@@ -504,16 +499,14 @@ class ClikRepulsive:
         numpy form then decides, as it always did.
         """
         model = kin.model
-        if isinstance(scene, DistanceScene) and (
-            scene.generation != model.generation or scene.model is not model
-        ):
+        if scene.generation != model.generation or scene.model is not model:
             return None
         n = model.n
         qd = np.empty(n)
         qd_nominal = np.empty(n)
         e = np.empty(6)
         diag = np.empty(_DIAGNOSTICS)
-        if isinstance(scene, DistanceScene) and len(scene):
+        if len(scene):
             seg = scene.segments
             explicit, normals = scene.explicit_normals()
             pairs = (
@@ -534,7 +527,7 @@ class ClikRepulsive:
             return StepResult(
                 qd=qd_nominal, qd_nominal=qd_nominal, saturation=nominal_scale, e=e
             )
-        capsule, obstacle = _pair_names(scene, int(index))
+        capsule, obstacle = scene.pair_names(int(index))
         return StepResult(
             qd=qd if a_v > 0.0 else qd_nominal,
             qd_nominal=qd_nominal,
@@ -557,40 +550,17 @@ class ClikRepulsive:
             return np.vstack([j_0p, jac[3:_SECOND_ROW]])
         return np.vstack([j_0p, jac[3:]])  # J_III = [J_0p; J_r] (eq. 12)
 
-    def _critical(
-        self, scene: Sequence[DistancePair]
-    ) -> tuple[int, float, float, float]:
+    def _critical(self, scene: DistanceScene) -> tuple[int, float, float, float]:
         """The critical pair: index, its distance and radius, and ``d_min``.
 
         Critical is ``argmin(d - r(v))`` over all pairs (module docstring),
         with ``d`` the surface clearance or the paper's ``d_o``.
         """
         p = self.params
-        if isinstance(scene, DistanceScene):
-            count = scene.obstacle_ids.shape[0]
-            d_all = scene.d if p.use_surface_distance else scene.d_o
-            d_min = scene.d_min
-            r_obstacle = np.asarray(influence_radius(scene.obstacle_speed, p))
-            depth = d_all.reshape(count, -1) - r_obstacle[:, None]
-            index = int(np.argmin(depth))
-            j = index // depth.shape[1]
-            return index, float(d_all[index]), float(r_obstacle[j]), d_min
-        best = (math.inf, 0, math.inf, math.nan)
-        d_min = math.inf
-        for i, pair in enumerate(scene):
-            d = pair.d if p.use_surface_distance else pair.d_o
-            r = float(influence_radius(pair.obstacle_speed, p))
-            d_min = min(d_min, pair.d)
-            if d - r < best[0]:
-                best = (d - r, i, d, r)
-        return best[1], best[2], best[3], d_min
-
-
-def _pair_names(scene: Sequence[DistancePair], index: int) -> tuple[str, int]:
-    """Capsule name and obstacle id of pair ``index`` without its Jacobian."""
-    if isinstance(scene, DistanceScene):
-        m = len(scene.model.capsule_names)
-        j, k = divmod(index, m)
-        return scene.model.capsule_names[k], int(scene.obstacle_ids[j])
-    pair = scene[index]
-    return pair.capsule, pair.obstacle_id
+        count = scene.obstacle_ids.shape[0]
+        d_all = scene.d if p.use_surface_distance else scene.d_o
+        r_obstacle = np.asarray(influence_radius(scene.obstacle_speed, p))
+        depth = d_all.reshape(count, -1) - r_obstacle[:, None]
+        index = int(np.argmin(depth))
+        j = index // depth.shape[1]
+        return index, float(d_all[index]), float(r_obstacle[j]), scene.d_min

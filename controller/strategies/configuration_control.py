@@ -75,10 +75,10 @@ Implemented equations (code names in brackets):
   pair of links at risk: the same row with ``J_Pci`` replaced by the
   relative Jacobian ``J_Pci - J_Pcj`` of the two critical points, ``v_j =
   0`` and its own surface of influence ``d_soi_self``
-  [:func:`self_collision_task`, :func:`self_scene_tasks`]. The pairs come
-  from :mod:`controller.self_collision` (its collision tree: adjacent,
-  same-link, always-touching and invariant pairs left out), or from any
-  :data:`SelfPairSource` given to :class:`ConfigurationControl`.
+  [:func:`self_collision_task`, :func:`self_scene_tasks`]. The pairs are
+  the scene's (:attr:`~controller.geometry.DistanceScene.self_pairs`, from
+  :mod:`controller.self_collision`: adjacent, same-link, always-touching and
+  invariant pairs left out), the set the safety layer also uses.
 * Joint speed saturation at ``min(theta_dot_max, qd_max[i])``, the whole
   vector scaled by one factor [:func:`~controller.strategies.clik.saturate`].
 
@@ -171,16 +171,14 @@ Deviations:
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar, Final, NamedTuple
 
 import numpy as np
 
 from controller.arrays import IndexArray, Matrix, Vector
-from controller.geometry import DistancePair, DistanceScene
+from controller.geometry import DistancePair, DistanceScene, SelfPairs
 from controller.model import RobotModel
-from controller.self_collision import SelfCollision, SelfDistanceScene
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik import saturate, task_error
 from controller.strategies.params import (
@@ -197,7 +195,6 @@ __all__ = [
     "ConfigurationControl",
     "ConfigurationControlParams",
     "ConstraintTasks",
-    "SelfPairSource",
     "collision_task",
     "main_task_weights",
     "robustness_factor",
@@ -214,18 +211,6 @@ TABLE: Final = "controller.strategy.configuration_control"
 SIGMA_BOUNDS: Final = ("exact", "gerschgorin")
 """Ways of estimating ``sigma_min(J_N)`` for the robustness factor."""
 _POSE_ROWS: Final = 6
-
-SelfPairSource = Callable[[RobotModel], Sequence[DistancePair]]
-"""The self-collision hook: ``model -> self pairs`` at the model's ``q``.
-
-Each self pair is a :class:`~controller.geometry.DistancePair` between two
-capsules ``a`` (``capsule``) and ``b`` of the robot, in the shape the obstacle
-pairs have, with these meanings: ``d`` the surface clearance, ``p_robot`` the
-critical point on ``a``'s axis, ``normal`` the unit vector from ``b``'s
-critical point towards ``a``'s, ``J_p`` the *relative* Jacobian
-``J_Pa - J_Pb`` (3, n) of the two critical points (so that ``normal . J_p
-q_dot`` is the rate of the clearance), ``obstacle_velocity`` zero.
-"""
 
 
 class ConstraintTasks(NamedTuple):
@@ -521,8 +506,11 @@ def self_collision_task(
 ) -> ConstraintTasks:
     r"""SCA: the additional task of a self pair (relative Jacobian, no velocity).
 
-    For a pair in the :data:`SelfPairSource` shape (``J_p`` the relative
-    Jacobian ``J_Pa - J_Pb``, ``normal`` from ``b`` to ``a``), ``u = -normal``
+    For a self pair (:meth:`controller.self_collision.SelfDistanceScene.pair`:
+    two capsules ``a`` and ``b`` of the robot, ``d`` their surface clearance,
+    ``p_robot`` the critical point on ``a``'s axis, ``J_p`` the *relative*
+    Jacobian ``J_Pa - J_Pb`` (3, n) of the two critical points, ``normal``
+    from ``b`` to ``a``, ``obstacle_velocity`` zero), ``u = -normal``
     and ``J_c = u^T J_p`` is the rate at which ``a``'s critical point moves
     towards ``b``'s; ``z_dot_r = -k_c (d_soi_self - d)`` and ``W_c`` from
     :func:`task_weight` with ``d_soi_self``: the stationary form of
@@ -544,7 +532,7 @@ def self_collision_task(
 
 
 def self_scene_tasks(
-    scene: SelfDistanceScene, params: ConfigurationControlParams
+    scene: SelfPairs, params: ConfigurationControlParams
 ) -> ConstraintTasks:
     r""":func:`self_collision_task` for every self pair inside ``d_soi_self``.
 
@@ -620,36 +608,26 @@ class ConfigurationControl:
     Per step: the main-task rate ``X_dot_r`` (eqs. 31-32), the robustness
     factor ``w_v`` (§3.2.3), ``q_dot_nominal`` from :func:`weighted_dls`
     without additional tasks, then one additional task per pair inside the
-    SOI (obstacle pairs from the scene, self pairs from the hook), and
+    SOI (the scene's obstacle pairs and its self pairs), and
     ``q_dot`` from :func:`weighted_dls` with them; both saturated. Without
     a pair inside the SOI no task exists and ``q_dot`` is ``q_dot_nominal``
     (the very array).
 
     Args:
         params: The parameters (see :class:`ConfigurationControlParams`).
-        self_pairs: Self-collision hook (:data:`SelfPairSource`): called
-            with the updated model each step; its pairs become SCA tasks
-            with the same weight law. ``None``: no self-collision avoidance.
     """
 
     name: ClassVar[str] = "configuration_control"
     Params: ClassVar[type[ConfigurationControlParams]] = ConfigurationControlParams
 
-    def __init__(
-        self,
-        params: ConfigurationControlParams | None = None,
-        *,
-        self_pairs: SelfPairSource | None = None,
-    ) -> None:
+    def __init__(self, params: ConfigurationControlParams | None = None) -> None:
         self.params = params if params is not None else ConfigurationControlParams()
         p = self.params
-        self.self_pairs = self_pairs
         self._w_e = main_task_weights(p)
         self._k = np.array([p.k_pp] * 3 + [p.k_po] * 3)
         self._normaliser = np.array([1.0 / p.length] * 3 + [1.0] * 3)
         self._limit_model: RobotModel | None = None
         self._limit = np.zeros(0)
-        self._self_collision: SelfCollision | None = None
 
     def joint_speed_limit(self, model: RobotModel) -> Vector:
         """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
@@ -662,7 +640,7 @@ class ConfigurationControl:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         r"""Joint velocity of the weighted damped least-squares solution, saturated.
@@ -670,7 +648,7 @@ class ConfigurationControl:
         Args:
             kin: Robot state; ``kin.J`` is ``J_e = [J_Pe; J_Oe]``.
             task: ``P_d, R_d`` and ``[P_dot_d; Omega_d]``.
-            scene: Obstacle pairs (a :class:`DistanceScene` is vectorised).
+            scene: The obstacle pairs at ``kin.q``, with the self pairs.
             dt: Control period [s] (unused: a velocity law).
 
         Returns:
@@ -689,7 +667,7 @@ class ConfigurationControl:
         qd_nominal, nominal_scale = saturate(qd_raw, limit)
         damping = math.sqrt(w_v)
         tasks, labels, d_min = self._obstacle_tasks(kin, scene)
-        tasks = tasks.stacked(self._self_tasks(kin))
+        tasks = tasks.stacked(self._self_tasks(scene))
         if tasks.size == 0:
             critical = self._closest_names(scene)
             return StepResult(
@@ -729,13 +707,12 @@ class ConfigurationControl:
         )
 
     def _obstacle_tasks(
-        self, kin: KinematicState, scene: Sequence[DistancePair]
+        self, kin: KinematicState, scene: DistanceScene
     ) -> tuple[ConstraintTasks, list[tuple[str, int]], float]:
         """SOCA/MOCA tasks of the pairs inside the SOI (closest ``max_tasks``).
 
-        For a :class:`DistanceScene` the rows are built for all selected
-        pairs at once (:func:`scene_task_rows`); any other sequence goes
-        through :func:`collision_task` pair by pair (the reference form).
+        The rows of all selected pairs at once (:func:`scene_task_rows`;
+        :func:`collision_task` is the pair-by-pair reference form).
 
         Returns:
             The tasks, their pairs' (capsule, obstacle id) in the same order,
@@ -743,76 +720,29 @@ class ConfigurationControl:
         """
         p = self.params
         n = kin.J.shape[1]
-        if isinstance(scene, DistanceScene):
-            d_min = scene.d_min
-            if not d_min < p.d_soi:
-                return ConstraintTasks.empty(n), [], d_min
-            inside = np.flatnonzero(scene.d < p.d_soi)
-            if inside.size > p.max_tasks:
-                order = np.argpartition(scene.d[inside], p.max_tasks - 1)
-                inside = inside[order[: p.max_tasks]]
-            names = scene.model.capsule_names
-            m = len(names)
-            labels = [
-                (names[i % m], int(scene.obstacle_ids[i // m])) for i in inside.tolist()
-            ]
-            return scene_task_rows(kin, scene, inside, p), labels, d_min
-        d_min = min((pair.d for pair in scene), default=math.inf)
-        near = sorted((pair for pair in scene if pair.d < p.d_soi), key=_by_d)
-        tasks = ConstraintTasks.empty(n)
-        for pair in near[: p.max_tasks]:
-            tasks = tasks.stacked(collision_task(pair, p))
-        labels = [(pair.capsule, pair.obstacle_id) for pair in near[: p.max_tasks]]
-        return tasks, labels, d_min
+        d_min = scene.d_min
+        if not d_min < p.d_soi:
+            return ConstraintTasks.empty(n), [], d_min
+        inside = np.flatnonzero(scene.d < p.d_soi)
+        if inside.size > p.max_tasks:
+            order = np.argpartition(scene.d[inside], p.max_tasks - 1)
+            inside = inside[order[: p.max_tasks]]
+        labels = [scene.pair_names(i) for i in inside.tolist()]
+        return scene_task_rows(kin, scene, inside, p), labels, d_min
 
     def prepare(self, model: RobotModel) -> None:
-        """Build the self-collision pair set now, not on the first step.
+        """Nothing to set up before the first cycle (the protocol's hook)."""
 
-        The first build for a description samples its configurations (tens
-        of milliseconds, more under load); a loop that calls this before
-        its first cycle (with the model updated to the start ``q``) keeps
-        that out of the real-time path. Without a call, :meth:`step` does it.
-
-        Args:
-            model: The live model, updated to the start configuration.
-        """
-        if self.self_pairs is None and self.params.self_collision:
-            self._self_collision = SelfCollision.for_model(model, q_start=model.q)
-
-    def _self_tasks(self, kin: KinematicState) -> ConstraintTasks:
-        """SCA tasks: from the hook if given, else :mod:`controller.self_collision`.
-
-        The :class:`~controller.self_collision.SelfCollision` pair set is
-        built on the first step with a model (its start check runs at that
-        step's ``q``) and kept for that model (identity); a new model
-        rebuilds it.
-        """
-        p = self.params
-        if self.self_pairs is not None:
-            tasks = ConstraintTasks.empty(kin.J.shape[1])
-            for pair in self.self_pairs(kin.model):
-                if pair.d < p.d_soi_self:
-                    tasks = tasks.stacked(self_collision_task(pair, p))
-            return tasks
-        if not p.self_collision:
-            return ConstraintTasks.empty(kin.J.shape[1])
-        if self._self_collision is None or self._self_collision.model is not kin.model:
-            self._self_collision = SelfCollision.for_model(kin.model, q_start=kin.q)
-        return self_scene_tasks(self._self_collision.scene(), p)
+    def _self_tasks(self, scene: DistanceScene) -> ConstraintTasks:
+        """SCA tasks of the scene's self pairs (none with ``self_collision`` off)."""
+        own = scene.self_pairs if self.params.self_collision else None
+        if own is None:
+            return ConstraintTasks.empty(scene.model.n)
+        return self_scene_tasks(own, self.params)
 
     @staticmethod
-    def _closest_names(scene: Sequence[DistancePair]) -> tuple[str | None, int | None]:
+    def _closest_names(scene: DistanceScene) -> tuple[str | None, int | None]:
         """Capsule name and obstacle id of the closest pair, without Jacobians."""
         if len(scene) == 0:
             return None, None
-        if isinstance(scene, DistanceScene):
-            index = scene.argmin()
-            m = len(scene.model.capsule_names)
-            j, k = divmod(index, m)
-            return scene.model.capsule_names[k], int(scene.obstacle_ids[j])
-        pair = min(scene, key=_by_d)
-        return pair.capsule, pair.obstacle_id
-
-
-def _by_d(pair: DistancePair) -> float:
-    return pair.d
+        return scene.pair_names(scene.argmin())

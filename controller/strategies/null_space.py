@@ -430,7 +430,7 @@ class NullSpace:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         """Blend of the task and avoidance joint velocities, saturated.
@@ -438,7 +438,7 @@ class NullSpace:
         Args:
             kin: Robot state; ``kin.J`` is ``[J_p; J_r]``.
             task: ``P_d, R_d`` and ``x_dot = [v_d; w_d]``.
-            scene: Distance pairs (a :class:`DistanceScene`, or any sequence).
+            scene: The obstacle pairs at ``kin.q``.
             dt: Control period [s] (unused: a velocity law).
 
         Returns:
@@ -460,9 +460,11 @@ class NullSpace:
                 saturation=nominal_scale,
                 e=e,
             )
-        in_range, index, d_min = _pairs_in_range(scene, p.d_a)
+        in_range = scene.within(p.d_a)
+        index = scene.argmin()
+        d_min = scene.d_min
         f = activation(d_min, p.d_a, p.d_full)
-        capsule, obstacle = _pair_names(scene, index)
+        capsule, obstacle = scene.pair_names(index)
         if f == 0.0:
             return StepResult(
                 qd=qd_nominal,
@@ -531,28 +533,3 @@ class NullSpace:
         levels += [(jac[r], rate[r], p.epsilon_a, p.lambda_max_a) for r in kept]
         levels.append((jac[traded], rate[traded], p.epsilon, p.lambda_max))
         return priority_solve(levels, jac.shape[1])
-
-
-def _pairs_in_range(
-    scene: Sequence[DistancePair], d_a: float
-) -> tuple[list[int], int, float]:
-    """Indices of the pairs with ``d < d_a``, the closest pair and ``d_min``."""
-    if isinstance(scene, DistanceScene):
-        closest = scene.argmin()
-        return (
-            np.flatnonzero(scene.d < d_a).tolist(),
-            closest,
-            float(scene.d[closest]),
-        )
-    d = np.array([pair.d for pair in scene])
-    closest = int(np.argmin(d))
-    return np.flatnonzero(d < d_a).tolist(), closest, float(d[closest])
-
-
-def _pair_names(scene: Sequence[DistancePair], index: int) -> tuple[str, int]:
-    """Capsule name and obstacle id of pair ``index`` without its Jacobian."""
-    if isinstance(scene, DistanceScene):
-        j, k = divmod(index, len(scene.model.capsule_names))
-        return scene.model.capsule_names[k], int(scene.obstacle_ids[j])
-    pair = scene[index]
-    return pair.capsule, pair.obstacle_id

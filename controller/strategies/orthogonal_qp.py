@@ -136,7 +136,6 @@ Deviations:
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import ClassVar, Final, NamedTuple
@@ -626,7 +625,7 @@ class OrthogonalQp:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         r"""One cycle of eqs. 1-20 (module docstring).
@@ -634,7 +633,7 @@ class OrthogonalQp:
         Args:
             kin: Robot state; ``kin.J`` is ``J_1``.
             task: ``P_d, R_d`` and ``x_dot``.
-            scene: Distance pairs (a :class:`DistanceScene` is vectorised).
+            scene: The obstacle pairs at ``kin.q``.
             dt: Control period [s] (to age the previous command).
 
         Returns:
@@ -653,7 +652,7 @@ class OrthogonalQp:
         if index < 0 or d >= p.d_min:
             capsule, obstacle = (None, None)
             if index >= 0:
-                capsule, obstacle = _pair_names(scene, index)
+                capsule, obstacle = scene.pair_names(index)
             self._remember(kin.q, qd_nominal, dt)
             return StepResult(
                 qd=qd_nominal,
@@ -693,7 +692,7 @@ class OrthogonalQp:
         self,
         *,
         kin: KinematicState,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         pair: DistancePair,
         d: float,
         x1: Vector,
@@ -720,7 +719,7 @@ class OrthogonalQp:
         q_dist = quality_distance(
             directions,
             p_c,
-            _obstacle_points(scene),
+            scene.p_obstacle,
             p.cylinder_radius,
             p.cylinder_length,
         )
@@ -816,36 +815,12 @@ class OrthogonalQp:
         self._prev_qd = np.array(qd, dtype=np.float64)
         self._prev_dt = dt
 
-    def _critical(self, scene: Sequence[DistancePair]) -> tuple[int, float, float]:
+    def _critical(self, scene: DistanceScene) -> tuple[int, float, float]:
         """Closest movable pair: its index (-1 if none) and ``d``, and ``d_min``."""
-        if isinstance(scene, DistanceScene):
-            count = scene.obstacle_ids.shape[0]
-            movable = np.tile(self._movable, count)
-            if not movable.any():
-                return -1, math.inf, scene.d_min
-            masked = np.where(movable, scene.d, np.inf)
-            index = int(np.argmin(masked))
-            return index, float(scene.d[index]), scene.d_min
-        best, best_d, d_min = -1, math.inf, math.inf
-        for i, pair in enumerate(scene):
-            d_min = min(d_min, pair.d)
-            if pair.link > 0 and pair.d < best_d:
-                best, best_d = i, pair.d
-        return best, best_d, d_min
-
-
-def _obstacle_points(scene: Sequence[DistancePair]) -> Matrix:
-    """Every pair's obstacle surface witness [m] (P, 3): Q_dist's point cloud."""
-    if isinstance(scene, DistanceScene):
-        return scene.p_obstacle
-    return np.array([pair.p_obstacle for pair in scene]).reshape(-1, 3)
-
-
-def _pair_names(scene: Sequence[DistancePair], index: int) -> tuple[str, int]:
-    """Capsule name and obstacle id of pair ``index`` without its Jacobian."""
-    if isinstance(scene, DistanceScene):
-        m = len(scene.model.capsule_names)
-        j, k = divmod(index, m)
-        return scene.model.capsule_names[k], int(scene.obstacle_ids[j])
-    pair = scene[index]
-    return pair.capsule, pair.obstacle_id
+        count = scene.obstacle_ids.shape[0]
+        movable = np.tile(self._movable, count)
+        if not movable.any():
+            return -1, math.inf, scene.d_min
+        masked = np.where(movable, scene.d, np.inf)
+        index = int(np.argmin(masked))
+        return index, float(scene.d[index]), scene.d_min

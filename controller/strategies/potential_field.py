@@ -84,7 +84,7 @@ from typing import ClassVar, Final
 import numpy as np
 
 from controller.arrays import Vector
-from controller.geometry import DistancePair, DistanceScene
+from controller.geometry import DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import KinematicState, StepResult, TaskReference
 from controller.strategies.clik import dls_solve, saturate, task_error
@@ -230,7 +230,7 @@ class PotentialField:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         """Attraction plus the summed repulsion, saturated.
@@ -238,7 +238,7 @@ class PotentialField:
         Args:
             kin: Robot state; ``kin.J`` is ``[J_p; J_r]``.
             task: ``P_d, R_d`` and ``x_dot = [v_d; w_d]``.
-            scene: Distance pairs (a :class:`DistanceScene`, or any sequence).
+            scene: The obstacle pairs at ``kin.q``.
             dt: Control period [s] (unused: a velocity law).
 
         Returns:
@@ -261,8 +261,10 @@ class PotentialField:
                 saturation=nominal_scale,
                 e=e,
             )
-        in_range, closest, d_min = _pairs_in_range(scene, p.rho_0)
-        capsule, obstacle = _pair_names(scene, closest)
+        in_range = scene.within(p.rho_0)
+        closest = scene.argmin()
+        d_min = scene.d_min
+        capsule, obstacle = scene.pair_names(closest)
         if not in_range:
             return StepResult(
                 qd=qd_nominal,
@@ -294,7 +296,7 @@ class PotentialField:
     def repulsion(
         self,
         kin: KinematicState,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         indices: Sequence[int],
     ) -> Vector:
         r"""``qd_rep = sum_i J_0p,i^T F_i`` over ``indices``, projected by mode.
@@ -319,28 +321,3 @@ class PotentialField:
             correction, _ = dls_solve(j_c, j_c @ qd_rep, p.epsilon, p.lambda_max)
             qd_rep = qd_rep - correction  # (I - J_c* J_c) qd_rep
         return qd_rep
-
-
-def _pairs_in_range(
-    scene: Sequence[DistancePair], rho_0: float
-) -> tuple[list[int], int, float]:
-    """Indices of the pairs with ``d < rho_0``, the closest pair and ``d_min``."""
-    if isinstance(scene, DistanceScene):
-        closest = scene.argmin()
-        return (
-            np.flatnonzero(scene.d < rho_0).tolist(),
-            closest,
-            float(scene.d[closest]),
-        )
-    d = np.array([pair.d for pair in scene])
-    closest = int(np.argmin(d))
-    return np.flatnonzero(d < rho_0).tolist(), closest, float(d[closest])
-
-
-def _pair_names(scene: Sequence[DistancePair], index: int) -> tuple[str, int]:
-    """Capsule name and obstacle id of pair ``index`` without its Jacobian."""
-    if isinstance(scene, DistanceScene):
-        j, k = divmod(index, len(scene.model.capsule_names))
-        return scene.model.capsule_names[k], int(scene.obstacle_ids[j])
-    pair = scene[index]
-    return pair.capsule, pair.obstacle_id

@@ -96,28 +96,23 @@ Deviations:
     * **Saturation** at ``min(theta_dot_max, qd_max)``, scaling the whole
       vector (:func:`~controller.strategies.clik.saturate`).
 
-State: the self-collision pair set of the last model seen (built on the
-first step from ``kin.q``, the start configuration; see
-:meth:`TaskSwitching.self_collision`). It depends on the model only, so the
-strategy is reset-safe: a new model (or :meth:`TaskSwitching.reset`) rebuilds
-it. Frames: robot base frame; units SI.
+State: none but the joint speed limit of the last model seen. The self pairs
+are the scene's (:attr:`~controller.geometry.DistanceScene.self_pairs`, the
+set the safety layer uses too). Frames: robot base frame; units SI.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import ClassVar, Final
 
 import numpy as np
 
 from controller.arrays import IndexArray, Matrix, Vector
-from controller.geometry import DistancePair, DistanceScene
+from controller.geometry import DistanceScene, SelfPairs
 from controller.model import RobotModel
 from controller.self_collision import (
-    SelfCollision,
-    SelfDistanceScene,
     distance_gradient_rows,
     self_obstacle_id,
 )
@@ -372,28 +367,13 @@ class TaskSwitching:
         self._d_cut_self = cut_off_distance(p.d_m_self, p.n, p.lambda_cut)
         self._model: RobotModel | None = None
         self._limit = np.zeros(0)
-        self._self: SelfCollision | None = None
 
-    def reset(self) -> None:
-        """Forget the model and its self-collision set (rebuilt on the next step)."""
-        self._model = None
-        self._self = None
-
-    def self_collision(self, kin: KinematicState) -> SelfCollision | None:
-        """The self pairs of ``kin.model``, selected on first use at ``kin.q``.
-
-        Returns:
-            The set, or ``None`` with ``self_collision = false``.
-        """
-        if self._model is not kin.model:
-            self._model = kin.model
-            self._limit = np.minimum(self.params.theta_dot_max, kin.model.qd_max)
-            self._self = (
-                SelfCollision.for_model(kin.model, q_start=kin.q)
-                if self.params.self_collision
-                else None
-            )
-        return self._self
+    def joint_speed_limit(self, model: RobotModel) -> Vector:
+        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
+        if self._model is not model:
+            self._limit = np.minimum(self.params.theta_dot_max, model.qd_max)
+            self._model = model
+        return self._limit
 
     def prepare(self, model: RobotModel) -> None:
         """Nothing to set up before the first cycle (the protocol's hook)."""
@@ -402,7 +382,7 @@ class TaskSwitching:
         self,
         kin: KinematicState,
         task: TaskReference,
-        scene: Sequence[DistancePair],
+        scene: DistanceScene,
         dt: float,
     ) -> StepResult:
         """One cycle: LM step, task switching at the critical pair, limits.
@@ -410,7 +390,7 @@ class TaskSwitching:
         Args:
             kin: Robot state (model updated to ``kin.q``).
             task: ``P_d, R_d`` and ``x_dot``.
-            scene: Obstacle pairs (a :class:`DistanceScene` is vectorised).
+            scene: The obstacle pairs at ``kin.q``, with the self pairs.
             dt: Control period [s] (``d_{k+1}``, WLN clamp).
 
         Returns:
@@ -418,13 +398,13 @@ class TaskSwitching:
         """
         p = self.params
         model = kin.model
-        self_set = self.self_collision(kin)
-        limit = self._limit
+        own = scene.self_pairs if p.self_collision else None
+        limit = self.joint_speed_limit(model)
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         qd_lm, w_n = lm_step(kin.J, task.x_dot + self._k * e, e, self._w_e, p.w_n_bar)
         qd_lm = clamp_joint_limits(qd_lm, kin.q, model.q_min, model.q_max, dt)
         qd_nominal, nominal_scale = saturate(qd_lm, limit)
-        d_min = _obstacle_d_min(scene)
+        d_min = scene.d_min
         base = StepResult(
             qd=qd_nominal,
             qd_nominal=qd_nominal,
@@ -433,7 +413,7 @@ class TaskSwitching:
             saturation=nominal_scale,
             e=e,
         )
-        candidates = self._candidates(kin, scene, self_set, qd_lm, dt)
+        candidates = self._candidates(kin, scene, own, qd_lm, dt)
         if candidates is None:
             return base
         g_all, d_dot_all, lam_all, d_all, d_m_all, names, ids, d_cut = candidates
@@ -481,8 +461,8 @@ class TaskSwitching:
     def _candidates(
         self,
         kin: KinematicState,
-        scene: Sequence[DistancePair],
-        self_set: SelfCollision | None,
+        scene: DistanceScene,
+        own: SelfPairs | None,
         qd_nom: Vector,
         dt: float,
     ) -> (
@@ -496,41 +476,22 @@ class TaskSwitching:
         names: list[str] = []
         ids: list[int] = []
         cuts: list[float] = []
-        if isinstance(scene, DistanceScene):
-            near = np.flatnonzero(scene.d < self._d_cut)
-            if near.size:
-                m = len(model.capsule_names)
-                capsule = near % m
-                obstacle = near // m
-                links: IndexArray = scene.segments.link[capsule]
-                normal = scene.normal[near]
-                g = distance_gradient_rows(model, links, scene.p_robot[near], normal)
-                v_n = np.einsum("kc,kc->k", normal, scene.obstacle_velocity[obstacle])
-                blocks.append(
-                    (g, g @ qd_nom - v_n, scene.d[near], np.full(near.size, p.d_m))
-                )
-                names += [model.capsule_names[k] for k in capsule.tolist()]
-                ids += [int(scene.obstacle_ids[j]) for j in obstacle.tolist()]
-                cuts += [self._d_cut] * near.size
-        else:
-            pairs = [pair for pair in scene if pair.d < self._d_cut]
-            if pairs:
-                normal = np.array([pair.normal for pair in pairs])
-                g = np.einsum(
-                    "kc,kcn->kn", normal, np.array([pair.J_p for pair in pairs])
-                )
-                v_n = np.einsum(
-                    "kc,kc->k",
-                    normal,
-                    np.array([pair.obstacle_velocity for pair in pairs]),
-                )
-                d = np.array([pair.d for pair in pairs])
-                blocks.append((g, g @ qd_nom - v_n, d, np.full(len(pairs), p.d_m)))
-                names += [pair.capsule for pair in pairs]
-                ids += [pair.obstacle_id for pair in pairs]
-                cuts += [self._d_cut] * len(pairs)
-        if self_set is not None and self_set.a.size:
-            own: SelfDistanceScene = self_set.scene()
+        near = np.flatnonzero(scene.d < self._d_cut)
+        if near.size:
+            m = len(model.capsule_names)
+            capsule = near % m
+            obstacle = near // m
+            links: IndexArray = scene.segments.link[capsule]
+            normal = scene.normal[near]
+            g = distance_gradient_rows(model, links, scene.p_robot[near], normal)
+            v_n = np.einsum("kc,kc->k", normal, scene.obstacle_velocity[obstacle])
+            blocks.append(
+                (g, g @ qd_nom - v_n, scene.d[near], np.full(near.size, p.d_m))
+            )
+            names += [model.capsule_names[k] for k in capsule.tolist()]
+            ids += [int(scene.obstacle_ids[j]) for j in obstacle.tolist()]
+            cuts += [self._d_cut] * near.size
+        if own is not None and own.a.size:
             near = np.flatnonzero(own.d < self._d_cut_self)
             if near.size:
                 g = own.gradient_rows(near)
@@ -568,10 +529,3 @@ def _tie_break(lam: Vector, d: Vector) -> Vector:
     out[winners] = 0.0
     out[keep] = top
     return out
-
-
-def _obstacle_d_min(scene: Sequence[DistancePair]) -> float:
-    """Smallest obstacle clearance [m]; ``inf`` without pairs."""
-    if isinstance(scene, DistanceScene):
-        return scene.d_min
-    return min((pair.d for pair in scene), default=math.inf)

@@ -17,6 +17,7 @@ from typing import TypeVar
 import numpy as np
 import numpy.typing as npt
 
+from controller.geometry import DistanceScene
 from controller.model import RobotModel
 from controller.strategies.base import TaskReference
 from protocol.process.config import Layer, build
@@ -212,6 +213,37 @@ def moving_sphere(
         )
 
     return obstacles
+
+
+FAR_M = 10.0
+"""Where :func:`only_pairs` moves the pairs it leaves out [m]: beyond every range."""
+
+
+def only_pairs(scene: DistanceScene, keep: Sequence[int]) -> DistanceScene:
+    """``scene`` with every pair but ``keep`` moved out of range (``d = 10 m``).
+
+    For the tests that hold a strategy to one pair's equations: the pairs
+    kept are the scene's own (points, normals, Jacobians, self pairs), the
+    others only report a distance no strategy reacts to.
+    """
+    count, m = scene.obstacle_ids.shape[0], len(scene.model.capsule_names)
+    moved = np.full(scene.d.shape, FAR_M)
+    moved[list(keep)] = scene.d[list(keep)]
+    return DistanceScene(
+        scene.model,
+        d=moved.reshape(count, m),
+        d_o=(scene.d_o + moved - scene.d).reshape(count, m),
+        x=scene.x.reshape(count, m),
+        t=scene.t.reshape(count, m),
+        q0=scene.reference_points,
+        d2=scene.reference_axes,
+        rho=scene._rho,
+        obstacle_ids=scene.obstacle_ids,
+        obstacle_velocity=scene.obstacle_velocity,
+        obstacle_speed=scene.obstacle_speed,
+        explicit=scene._explicit,
+        own=scene._own,
+    )
 
 
 def sphere(

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from controller import native
-from controller.geometry import compute_pairs, compute_scene
+from controller.geometry import compute_scene
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.simulate import SimulationResult, simulate
@@ -189,7 +189,7 @@ def test_dls_stays_bounded_at_singular_configurations() -> None:
         # The strategy saturates that into the joint limit, direction kept.
         p, r = kin.p, kin.R
         reference = task_reference(p + np.array([0.02, 0.0, 0.0]), [0.1, 0.0, 0.0], r)
-        result = ClikRepulsive().step(kin, reference, [], DT)
+        result = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
         assert np.all(np.isfinite(result.qd))
         assert np.max(np.abs(result.qd)) <= math.pi * (1 + 1e-12)
         assert result.damping == pytest.approx(1e-3)
@@ -406,7 +406,7 @@ def test_no_obstacle_output_is_the_pure_clik_output() -> None:
 def test_obstacles_out_of_range_change_nothing() -> None:
     kin = _state(HOME)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
-    alone = ClikRepulsive().step(kin, reference, [], DT)
+    alone = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
     far = compute_scene(MODEL, [sphere([3.0, 3.0, 3.0]), sphere([-3.0, 0, 1], ident=2)])
     result = ClikRepulsive().step(kin, reference, far, DT)
     np.testing.assert_array_equal(result.qd, alone.qd)
@@ -462,22 +462,6 @@ def test_critical_pair_is_the_deepest_inside_its_own_radius() -> None:
     assert result.critical_obstacle == 2
     assert result.r == pytest.approx(0.2)
     assert result.d_min == pytest.approx(0.12, abs=1e-9)
-
-
-def test_a_plain_sequence_of_pairs_gives_the_same_command() -> None:
-    kin = _state(HOME)
-    obstacles = [
-        sphere(kin.p + np.array([0.0, 0.12, -0.03])),
-        sphere([0.4, 0.3, 0.2], ident=2),
-    ]
-    reference = task_reference(kin.p, np.zeros(3), kin.R)
-    vectorised = ClikRepulsive().step(
-        kin, reference, compute_scene(MODEL, obstacles), DT
-    )
-    listed = ClikRepulsive().step(kin, reference, compute_pairs(MODEL, obstacles), DT)
-    np.testing.assert_allclose(listed.qd, vectorised.qd, atol=1e-12)
-    assert listed.critical_obstacle == vectorised.critical_obstacle
-    assert listed.d_min == vectorised.d_min
 
 
 def test_paper_distance_option_uses_d_o() -> None:

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from controller.geometry import DistancePair, compute_pairs, compute_scene
+from controller.geometry import compute_pairs, compute_scene
 from controller.model import RobotModel
 from controller.self_collision import SelfCollision
 from controller.simulate import simulate
@@ -207,11 +207,11 @@ def test_robustness_factor_grows_at_a_singularity() -> None:
     q[4] = 0.0  # wrist singular
     kin = _state(q)
     reference = task_reference(kin.p + 0.02, [0.1, 0.0, 0.0], kin.R)
-    singular = strategy.step(kin, reference, [], DT)
+    singular = strategy.step(kin, reference, compute_scene(MODEL, []), DT)
     assert singular.damping == pytest.approx(math.sqrt(PARAMS.w_v_max))
     assert np.all(np.isfinite(singular.qd))
     assert np.max(np.abs(singular.qd)) <= math.pi * (1 + 1e-12)
-    regular = strategy.step(_state(HOME + 0.1), reference, [], DT)
+    regular = strategy.step(_state(HOME + 0.1), reference, compute_scene(MODEL, []), DT)
     assert regular.damping < 0.3 * singular.damping
 
 
@@ -375,7 +375,7 @@ def test_nominal_is_the_weighted_solution_without_tasks() -> None:
     strategy = _no_self()
     kin = _state(HOME + 0.1)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, -0.02], kin.R)
-    result = strategy.step(kin, reference, [], DT)
+    result = strategy.step(kin, reference, compute_scene(MODEL, []), DT)
     # Independent: x_dot_r = [v_d + K_pP e_p; K_pO e_O] and the lstsq form.
     e_p = reference.p_d - kin.p
     x_dot_r = np.concatenate([reference.v_d + 10.0 * e_p, np.zeros(3)])
@@ -429,9 +429,6 @@ def test_max_tasks_keeps_the_closest() -> None:
     assert tasks.size == 3
     np.testing.assert_allclose(np.sort(tasks.d), inside[:3])
     assert len(labels) == 3
-    # The generic (list) path selects the same pairs.
-    listed, _, _ = ConfigurationControl(p)._obstacle_tasks(kin, list(scene))
-    np.testing.assert_allclose(np.sort(listed.d), np.sort(tasks.d))
 
 
 def test_mode_iii_holds_the_orientation_mode_i_may_give_it_up() -> None:
@@ -483,51 +480,34 @@ def test_seven_dof_uses_the_self_motion() -> None:
 
 
 # ------------------------------------------------------------ self collision
-def _synthetic_self_pair(kin: KinematicState) -> DistancePair:
-    """Wrist_3 against the upper arm, built by hand: relative Jacobian."""
-    seg = kin.model.capsule_segments()
-    a, b = 7, 2
-    p_a = seg.p0[a] + 0.5 * seg.d_l[a]
-    p_b = seg.p0[b] + 0.5 * seg.d_l[b]
-    diff = p_a - p_b
-    normal = diff / np.linalg.norm(diff)
-    j_rel = kin.model.point_jacobian(int(seg.link[a]), p_a) - kin.model.point_jacobian(
-        int(seg.link[b]), p_b
-    )
-    return DistancePair(
-        capsule="wrist_3",
-        capsule_index=a,
-        link=int(seg.link[a]),
-        obstacle_id=-2 - b,
-        obstacle_index=-1,
-        d=0.02,
-        d_o=0.02 + float(seg.radius[a] + seg.radius[b]),
-        x=0.5,
-        p_robot=p_a,
-        p_obstacle=p_b + seg.radius[b] * normal,
-        normal=normal,
-        J_p=j_rel,
-        obstacle_velocity=np.zeros(3),
-        obstacle_speed=0.0,
-    )
-
-
-def test_self_pairs_plug_in_as_additional_tasks() -> None:
-    kin = _state(HOME + 0.1)
-    pair = _synthetic_self_pair(kin)
-    task = self_collision_task(pair, PARAMS)
-    np.testing.assert_allclose(task.J_c[0], -pair.normal @ pair.J_p)
-    assert task.W_c[0] == pytest.approx(PARAMS.k * (1 / 0.02**2 - 1 / 0.05**2))
-    assert task.z_dot_r[0] == pytest.approx(-PARAMS.k_c * 0.03)
+def test_self_pairs_come_in_the_scene_as_additional_tasks() -> None:
+    # Folded: the wrist near the upper arm, several self pairs inside d_soi_self.
+    q = np.array([0.0, -2.6, 2.7, -2.4, -1.57, 0.0])
+    model = RobotModel.from_description(UR5E)
+    model.update(HOME)
+    own = SelfCollision.for_model(model, q_start=HOME)
+    p = replace(PARAMS, d_soi_self=0.2)
+    kin = _state(q, model)
+    scene = compute_scene(model, [], own)
+    assert scene.self_pairs is not None
+    tasks = self_scene_tasks(scene.self_pairs, p)
+    assert tasks.size > 0
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    hooked = ConfigurationControl(PARAMS, self_pairs=lambda model: [pair])
-    result = hooked.step(kin, reference, [], DT)
-    plain = _no_self().step(kin, reference, [], DT)
+    result = ConfigurationControl(p).step(kin, reference, scene, DT)
+    plain = ConfigurationControl(replace(p, self_collision=False)).step(
+        kin, reference, scene, DT
+    )
     np.testing.assert_array_equal(result.qd_nominal, plain.qd)
-    assert float(task.J_c[0] @ result.qd) < -1e-3  # the two points part
-    far = pair._replace(d=0.2)
-    idle = ConfigurationControl(PARAMS, self_pairs=lambda model: [far])
-    np.testing.assert_array_equal(idle.step(kin, reference, [], DT).qd, plain.qd)
+    heaviest = int(np.argmax(tasks.W_c))
+    assert float(tasks.J_c[heaviest] @ result.qd) < -1e-3  # the two points part
+    # Without the set in the scene there is nothing to avoid.
+    bare = ConfigurationControl(p).step(kin, reference, compute_scene(model, []), DT)
+    np.testing.assert_array_equal(bare.qd, plain.qd)
+    # Pairs outside d_soi_self add nothing.
+    far = replace(p, d_soi_self=1e-3)
+    assert scene.self_pairs.d_min > far.d_soi_self
+    idle = ConfigurationControl(far).step(kin, reference, scene, DT)
+    np.testing.assert_array_equal(idle.qd, plain.qd)
 
 
 def test_self_scene_tasks_match_the_pairwise_form() -> None:
@@ -624,22 +604,3 @@ def test_hold_with_an_approaching_sphere_recovers_the_pose() -> None:
     assert min(clearance) > 0.0
     assert np.max(np.linalg.norm(result.p_tcp - p0, axis=1)) > 0.01  # it gave way
     assert np.linalg.norm(result.p_tcp[-1] - p0) < 1e-3  # and came back
-
-
-def test_prepare_builds_the_self_pair_set_once_per_model() -> None:
-    model = RobotModel.from_description(UR5E)
-    model.update(HOME)
-    strategy = ConfigurationControl(PARAMS)
-    strategy.prepare(model)
-    built = strategy._self_collision
-    assert built is not None
-    assert built.model is model
-    kin = _state(HOME, model)
-    strategy.step(kin, task_reference(kin.p, np.zeros(3), kin.R), [], DT)
-    assert strategy._self_collision is built  # reused
-    other = RobotModel.from_description(UR5E)
-    strategy.step(
-        _state(HOME, other), task_reference(kin.p, np.zeros(3), kin.R), [], DT
-    )
-    assert strategy._self_collision is not None
-    assert strategy._self_collision.model is other  # rebuilt for a new model

@@ -21,6 +21,7 @@ from controller.geometry import (
     segment_segment_closest,
 )
 from controller.model import RobotModel
+from controller.self_collision import SelfCollision
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import UR5E
 from robot_emulator.kinematics import capsule_segments_in_base, link_transforms
@@ -452,3 +453,36 @@ def test_compiled_box_pairs_are_coals_distances(
             np.testing.assert_allclose(gap / pair.d_o, pair.normal, atol=1e-9)
             local = rotation.T @ (pair.p_obstacle - centre)
             assert np.all(np.abs(local) <= np.array(half) + 1e-9)
+
+
+def test_the_scene_carries_the_self_pairs_measured_once() -> None:
+    model = RobotModel.from_description(UR5E)
+    model.update(HOME)
+    own = SelfCollision.for_model(model, q_start=HOME)
+    q = np.array([0.0, -2.6, 2.7, -2.4, -1.57, 0.0])  # folded
+    model.update(q)
+    scene = compute_scene(model, [sphere([0.3, 0.3, 0.3])], own)
+    first = scene.self_pairs
+    assert first is not None and first is scene.self_pairs  # one measurement
+    np.testing.assert_array_equal(first.d, own.scene().d)
+    assert first.d_min < 0.2  # folded: the wrist near the arm
+    assert compute_scene(model, [sphere([0.3, 0.3, 0.3])]).self_pairs is None
+    assert compute_scene(model, [], own).self_pairs is not None  # no obstacles
+    stale = compute_scene(model, [], own)
+    model.update(HOME)
+    with pytest.raises(StaleSceneError):
+        _ = stale.self_pairs
+
+
+def test_scene_names_and_range_without_jacobians() -> None:
+    MODEL.update(HOME)
+    scene = compute_scene(
+        MODEL, [sphere([3.0, 0, 0]), sphere([0.3, 0.3, 0.3], ident=7)]
+    )
+    inside = scene.within(1.0)
+    assert inside == sorted(inside) and inside
+    assert all(scene.d[i] < 1.0 for i in inside)
+    assert all(i >= len(MODEL.capsule_names) for i in inside)  # only the near one
+    i = scene.argmin()
+    pair = scene[i]
+    assert scene.pair_names(i) == (pair.capsule, pair.obstacle_id) == (pair.capsule, 7)

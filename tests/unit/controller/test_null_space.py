@@ -35,6 +35,7 @@ from tests.unit.controller.controller_cases import (
     ground_truth_clearance,
     home_pose,
     load_params,
+    only_pairs,
     rotation_angle,
     sphere,
     straight_line,
@@ -170,20 +171,20 @@ def test_mode_levels() -> None:
 def _wrist_pair(
     kin: KinematicState, gap: float
 ) -> tuple[DistanceScene, list[DistancePair]]:
-    """A sphere under the wrist and the scene's closest pair alone, as a list."""
+    """A sphere under the wrist: a scene of its closest pair alone, and the pair."""
     near = MODEL.capsule_segments().p1[6] + np.array([0.0, 0.0, -0.12])
     scene = compute_scene(MODEL, [sphere(near)])
     pair = scene[scene.argmin()]
     # Move the sphere along the normal so the clearance is `gap`.
     centre = near - (gap - pair.d) * pair.normal
     scene = compute_scene(MODEL, [sphere(centre)])
-    return scene, [scene[scene.argmin()]]
+    return only_pairs(scene, [scene.argmin()]), [scene[scene.argmin()]]
 
 
 def test_no_obstacle_gives_the_clik_velocity() -> None:
     kin = _state(Q)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
-    result = NullSpace().step(kin, reference, [], DT)
+    result = NullSpace().step(kin, reference, compute_scene(MODEL, []), DT)
     rate = np.r_[reference.v_d + 10.0 * (reference.p_d - kin.p), np.zeros(3)]
     np.testing.assert_allclose(result.qd, np.linalg.solve(kin.J, rate), atol=1e-9)
     far = compute_scene(MODEL, [sphere([3.0, 3.0, 3.0])])
@@ -197,9 +198,9 @@ def test_full_activation_imposes_the_constraint_and_the_mode_rows(mode: Mode) ->
     params = NullSpaceParams(mode=mode, one_sided=False, lambda_max_a=0.0)
     kin = _state(Q)
     reference = task_reference(kin.p, [0.02, 0.0, 0.0], kin.R)
-    _, pairs = _wrist_pair(kin, 0.03)  # inside d_full: f = 1
+    one, pairs = _wrist_pair(kin, 0.03)  # inside d_full: f = 1
     (pair,) = pairs
-    result = NullSpace(params).step(kin, reference, pairs, DT)
+    result = NullSpace(params).step(kin, reference, one, DT)
     assert result.a_v == 1.0 and result.saturation == 1.0
     # Eq. 12's row: the critical point moves along the closest-point line
     # at y_dot_ca = min(k_ca (d_a - d), v_ca) = min(10 * 0.12, 1) = 1 m/s.
@@ -216,8 +217,8 @@ def test_blend_is_linear_in_f_between_the_two_velocities() -> None:
     strategy = NullSpace(params)
     kin = _state(Q)
     reference = task_reference(kin.p, [0.0, -0.05, 0.0], kin.R)
-    _, pairs = _wrist_pair(kin, 0.1)
-    result = strategy.step(kin, reference, pairs, DT)
+    one, pairs = _wrist_pair(kin, 0.1)
+    result = strategy.step(kin, reference, one, DT)
     f = 0.5 * (1.0 + math.cos(math.pi * (0.1 - 0.05) / (0.15 - 0.05)))
     assert result.a_v == pytest.approx(f) == pytest.approx(activation(0.1, 0.15, 0.05))
     rate = np.r_[reference.v_d, np.zeros(3)]
@@ -229,7 +230,7 @@ def test_blend_is_linear_in_f_between_the_two_velocities() -> None:
 
 def test_one_sided_constraint_leaves_a_receding_link_alone() -> None:
     kin = _state(Q)
-    _, pairs = _wrist_pair(kin, 0.04)
+    one, pairs = _wrist_pair(kin, 0.04)
     (pair,) = pairs
     j_ca = pair.normal @ pair.J_p
     # A task that moves the critical point away at 2 m/s (> v_ca = 1 m/s).
@@ -237,12 +238,12 @@ def test_one_sided_constraint_leaves_a_receding_link_alone() -> None:
     v = kin.J @ qd_away
     reference = task_reference(kin.p, v[:3], kin.R)._replace(w_d=v[3:])
     one_sided = NullSpace(NullSpaceParams(theta_dot_max=100.0)).step(
-        kin, reference, pairs, DT
+        kin, reference, one, DT
     )
     np.testing.assert_allclose(one_sided.qd, one_sided.qd_nominal, atol=1e-9)
     two_sided = NullSpace(
         NullSpaceParams(theta_dot_max=100.0, one_sided=False, lambda_max_a=0.0)
-    ).step(kin, reference, pairs, DT)
+    ).step(kin, reference, one, DT)
     assert float(j_ca @ two_sided.qd) == pytest.approx(1.0, abs=1e-8)  # slowed
 
 
@@ -254,29 +255,19 @@ def test_several_pairs_in_range_each_get_a_constraint_row() -> None:
     a = seg.p1[6] + np.array([0.0, 0.0, -0.1])
     b = seg.p0[2] + 0.5 * seg.d_l[2] + np.array([0.0, 0.0, 0.12])
     scene = compute_scene(MODEL, [sphere(a, ident=1), sphere(b, ident=2)])
-    pairs = [
-        scene[int(np.argmin(scene.d[j * 8 : (j + 1) * 8])) + 8 * j] for j in (0, 1)
-    ]
+    closest = [int(np.argmin(scene.d[j * 8 : (j + 1) * 8])) + 8 * j for j in (0, 1)]
+    pairs = [scene[i] for i in closest]
+    one = only_pairs(scene, closest)
     assert all(p.d < 0.05 for p in pairs)
     params = NullSpaceParams(one_sided=False, lambda_max_a=0.0, v_ca=0.2)
     reference = task_reference(kin.p, [0.0, 0.0, 0.0], kin.R)
-    result = NullSpace(params).step(kin, reference, pairs, DT)
+    result = NullSpace(params).step(kin, reference, one, DT)
     assert result.saturation == 1.0
     for pair in pairs:
         target = avoidance_velocity(pair.d, 0.15, 10.0, 0.2)
         assert float(pair.normal @ pair.J_p @ result.qd) == pytest.approx(
             target, abs=1e-7
         )
-
-
-def test_a_plain_sequence_gives_the_scene_result() -> None:
-    kin = _state(Q)
-    reference = task_reference(kin.p, [0.02, 0.0, 0.0], kin.R)
-    scene, _ = _wrist_pair(kin, 0.06)
-    from_scene = NullSpace().step(kin, reference, scene, DT)
-    from_list = NullSpace().step(kin, reference, list(scene), DT)
-    np.testing.assert_allclose(from_list.qd, from_scene.qd, atol=1e-12)
-    assert from_list.critical_capsule == from_scene.critical_capsule
 
 
 def _null_basis(a: Array) -> Array:
@@ -327,9 +318,10 @@ def test_levels_below_the_constraint_are_the_lexicographic_optimum(mode: Mode) -
         MODEL, [sphere(near - (0.03 - closest_pair.d) * closest_pair.normal)]
     )
     pairs = [scene[scene.argmin()]]
+    one = only_pairs(scene, [scene.argmin()])
     (pair,) = pairs
     assert pair.capsule == "wrist_1" and pair.d == pytest.approx(0.03)
-    result = NullSpace(params).step(kin, reference, pairs, DT)
+    result = NullSpace(params).step(kin, reference, one, DT)
     assert result.a_v == 1.0 and result.saturation == 1.0
     gains = np.r_[[10.0] * 3, [30.0] * 3]  # K = diag(k_ep I_3, k_er I_3)
     rate = np.r_[reference.v_d, reference.w_d] + gains * result.e

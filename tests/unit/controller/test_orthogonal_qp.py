@@ -382,8 +382,8 @@ def test_parameters_are_validated_naming_the_key() -> None:
 def test_nominal_is_clik_without_obstacles_in_range() -> None:
     kin = _state(MODEL, HOME + 0.1)
     reference = task_reference(kin.p + 0.02, [0.05, 0.0, -0.02], kin.R)
-    clik = ClikRepulsive().step(kin, reference, [], DT)
-    ours = OrthogonalQp().step(kin, reference, [], DT)
+    clik = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
+    ours = OrthogonalQp().step(kin, reference, compute_scene(MODEL, []), DT)
     # The same eq. 2, to rounding: clik_repulsive runs it compiled
     # (kernels.clik_step), orthogonal_qp through numpy.
     np.testing.assert_allclose(ours.qd, clik.qd, rtol=1e-12, atol=1e-15)
@@ -505,7 +505,7 @@ def test_memory_is_reset_safe() -> None:
     assert np.all(np.isfinite(again))
     # A jump in q makes the memory stale: as fresh.
     fresh = OrthogonalQp()
-    fresh.step(_state(MODEL, HOME + 0.3), reference, [], DT)
+    fresh.step(_state(MODEL, HOME + 0.3), reference, compute_scene(MODEL, []), DT)
     kin, reference, scene = _near_tcp(0.08)
     np.testing.assert_array_equal(fresh.step(kin, reference, scene, DT).qd, first)
 

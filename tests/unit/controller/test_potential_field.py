@@ -131,7 +131,7 @@ def test_repulsion_is_the_joint_space_gradient_descent_of_the_potential() -> Non
 def test_no_pair_in_range_gives_the_clik_velocity() -> None:
     kin = _state(Q)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
-    alone = PotentialField().step(kin, reference, [], DT)
+    alone = PotentialField().step(kin, reference, compute_scene(MODEL, []), DT)
     rate = np.r_[reference.v_d + 10.0 * (reference.p_d - kin.p), np.zeros(3)]
     np.testing.assert_allclose(alone.qd, np.linalg.solve(kin.J, rate), atol=1e-9)
     far = compute_scene(MODEL, [sphere([3.0, 0.0, 3.0])])

@@ -162,7 +162,6 @@ def test_no_obstacles_gives_the_nominal_output(
     # Obstacles far beyond any influence change nothing.
     far = compute_scene(model, [sphere([4.0, 4.0, 4.0]), sphere([-4.0, 0.0, 2.0])])
     np.testing.assert_array_equal(strategy.step(kin, reference, far, DT).qd, empty.qd)
-    np.testing.assert_array_equal(strategy.step(kin, reference, [], DT).qd, empty.qd)
 
 
 def test_closing_obstacle_never_pushes_clearance_below_zero(

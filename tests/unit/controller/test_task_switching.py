@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from controller.geometry import compute_pairs, compute_scene
+from controller.geometry import compute_scene
+from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.self_collision import SelfCollision, self_obstacle_id
 from controller.simulate import simulate
@@ -235,9 +236,6 @@ def test_obstacle_in_the_way_is_mirrored_inside_d_m() -> None:
     assert g @ result.qd_nominal < 0.0
     assert g @ result.qd == pytest.approx(-(g @ result.qd_nominal), rel=1e-9)
     assert result.critical_obstacle == 1
-    # A plain list of pairs gives the same command as the vectorised scene.
-    listed = strategy.step(kin, reference, compute_pairs(MODEL, [sphere(centre)]), DT)
-    np.testing.assert_allclose(listed.qd, result.qd, atol=1e-12)
 
 
 def test_recovery_pushes_back_to_d_m_while_holding() -> None:
@@ -357,10 +355,13 @@ def test_self_pairs_switch_the_task_like_obstacles() -> None:
     # A reference whose LM step drives the pair together: x_dot = J (-g).
     x_dot = kin.J @ (-0.5 * g / np.linalg.norm(g))
     reference = TaskReference(kin.p, kin.R, x_dot[:3], x_dot[3:])
-    on = TaskSwitching().step(kin, reference, [], DT)
+    with_self = compute_scene(MODEL, [], sc)
+    on = TaskSwitching().step(kin, reference, with_self, DT)
     off = TaskSwitching(TaskSwitchingParams(self_collision=False)).step(
-        kin, reference, [], DT
+        kin, reference, with_self, DT
     )
+    bare = TaskSwitching().step(kin, reference, compute_scene(MODEL, []), DT)
+    np.testing.assert_array_equal(bare.qd, off.qd)  # no set in the scene: none
     assert g @ off.qd < 0.0  # without self collision the pair closes
     assert on.critical_obstacle == self_obstacle_id(int(scene.b[i]))
     assert on.critical_capsule == MODEL.capsule_names[int(scene.a[i])]
@@ -369,16 +370,20 @@ def test_self_pairs_switch_the_task_like_obstacles() -> None:
     assert on.d_min == math.inf  # d_min stays the obstacle clearance
 
 
-def test_strategy_rebuilds_its_self_pairs_for_a_new_model() -> None:
-    strategy = TaskSwitching()
-    kin = _state(Q0)
-    first = strategy.self_collision(kin)
-    assert first is strategy.self_collision(kin)
-    other = RobotModel.from_description(UR5E)
-    second = strategy.self_collision(_state(Q0, other))
-    assert second is not first and second is not None and second.model is other
-    strategy.reset()
-    assert strategy.self_collision(_state(Q0, other)) is not second
+def test_the_step_selects_one_self_pair_set_and_delivers_it() -> None:
+    model = RobotModel.from_description(UR5E)
+    model.update(Q0)
+    step = ControlStep(model, TaskSwitching())
+    step.prepare()
+    own = step.self_collision
+    assert own.model is model and len(own.a) > 0
+    q, _ = _close_self_configuration()
+    hold = TaskReference(model.tcp_position(), model.tcp_rotation(), *np.zeros((2, 3)))
+    step.compute(q, (), hold, DT)
+    scene = step.last_scene
+    assert scene is not None and scene.self_pairs is not None
+    assert step.self_collision is own  # selected once, at the start q
+    np.testing.assert_array_equal(scene.self_pairs.d, own.scene().d)
 
 
 # ------------------------------------------------------------ closed loop
