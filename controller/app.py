@@ -410,7 +410,7 @@ class _Run:
         config = self.config
         desc = self.description
         dt = 1.0 / config.frequency_hz
-        strategy = strategy_class(config.strategy)(config.strategy_params)
+        strategy = strategy_class(config.strategy)(model, config.strategy_params)
         safety = (
             SafetyLayer(self.qd_max, self.qdd_max, desc.q_min, desc.q_max, dt)
             if config.safety

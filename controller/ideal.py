@@ -39,7 +39,7 @@ def run_ideal(config: ControllerConfig) -> dict[str, Any]:
     scenario = load_scenario(config.scenario)
     description = get_description(scenario.robot)
     model = RobotModel.from_description(description)
-    strategy = strategy_class(config.strategy)(config.strategy_params)
+    strategy = strategy_class(config.strategy)(model, config.strategy_params)
     q0 = np.asarray(scenario.q0, dtype=np.float64)
     model.update(q0)
     p0 = model.tcp_position()

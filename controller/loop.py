@@ -71,13 +71,12 @@ class ControlStep:
         return own
 
     def prepare(self) -> None:
-        """The one-off set-up, before the first cycle (model at the start ``q``).
+        """Select the self pairs now, before the first cycle (model at the start ``q``).
 
-        Selects the self pairs (tens of milliseconds: sampled configurations)
-        and runs the strategy's own set-up, outside the real-time path.
+        Tens of milliseconds (sampled configurations), kept out of the
+        real-time path.
         """
         _ = self.self_collision
-        self.strategy.prepare(self.model)
 
     @property
     def last_scene(self) -> DistanceScene | None:

@@ -16,6 +16,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import replace
 from typing import Any, Final
 
+from controller.model import RobotModel
 from controller.strategies.base import (
     AvoidanceStrategy,
     KinematicState,
@@ -108,6 +109,7 @@ def load_strategy_params(
 
 def build_strategy(
     name: str,
+    model: RobotModel,
     *,
     mode: Mode | str = Mode.SIX_DOF,
     params: Mapping[str, Any] | None = None,
@@ -119,6 +121,7 @@ def build_strategy(
 
     Args:
         name: A key of :data:`REGISTRY` (``controller.strategy``).
+        model: The robot model the strategy runs on.
         mode: The paper's avoidance mode (``controller.mode``).
         params: Keys of ``[controller.strategy.<name>]`` with typed (TOML)
             values; ``None`` or empty for the strategy's defaults.
@@ -135,4 +138,4 @@ def build_strategy(
     except ValueError as exc:
         raise ConfigError("controller.mode", str(exc)) from None
     layers = [Layer("build_strategy", params)] if params else []
-    return strategy_class(name)(load_strategy_params(name, layers, mode=chosen))
+    return strategy_class(name)(model, load_strategy_params(name, layers, mode=chosen))

@@ -149,7 +149,9 @@ class AvoidanceStrategy(Protocol):
     are listed in its ``REGISTRY``. Each keeps its parameters in a frozen
     ``<Name>Params`` dataclass in its own module (its ``Params``), loaded from
     the table ``[controller.strategy.<name>]`` by the one configuration loader
-    (``docs/configuration.md``); the strategy is built from that instance.
+    (``docs/configuration.md``); the strategy is built for one model from that
+    instance, and does any set-up (limits, capsule tables) there, outside the
+    real-time path: a 7th strategy is one module and its registry line.
     """
 
     name: ClassVar[str]
@@ -157,8 +159,11 @@ class AvoidanceStrategy(Protocol):
     Params: ClassVar[type[Any]]
     """The strategy's parameter dataclass, whose fields are that table's keys."""
 
-    def __init__(self, params: Any = None) -> None:
-        """Build from an instance of ``Params`` (None: its defaults)."""
+    def __init__(self, model: RobotModel, params: Any = None) -> None:
+        """Build for ``model`` from an instance of ``Params`` (None: its defaults).
+
+        Every step's ``kin.model`` is this model, updated to ``kin.q``.
+        """
         ...
 
     @property
@@ -183,14 +188,5 @@ class AvoidanceStrategy(Protocol):
 
         Returns:
             The command and its diagnostics.
-        """
-        ...
-
-    def prepare(self, model: RobotModel) -> None:
-        """Do any one-off set-up now, before the first cycle (no-op if none).
-
-        The loop calls it once with the live model updated to the start
-        ``q``, so that set-up work (sampling a self-collision pair set, say)
-        stays out of the real-time path. :meth:`step` must work without it.
         """
         ...

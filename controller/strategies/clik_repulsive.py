@@ -384,15 +384,22 @@ class ClikRepulsive:
     (the tests hold them together) and the path for every damped case.
 
     Args:
+        model: The robot model it runs on (its limits and capsules); each
+            step's ``kin.model``.
         params: The parameters (see :class:`ClikRepulsiveParams`).
     """
 
     name: ClassVar[str] = "clik_repulsive"
     Params: ClassVar[type[ClikRepulsiveParams]] = ClikRepulsiveParams
 
-    def __init__(self, params: ClikRepulsiveParams | None = None) -> None:
+    def __init__(
+        self, model: RobotModel, params: ClikRepulsiveParams | None = None
+    ) -> None:
         self.params = params if params is not None else ClikRepulsiveParams()
         p = self.params
+        self.model = model
+        self.joint_speed_limit: Vector = np.minimum(p.theta_dot_max, model.qd_max)
+        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
         self._k = np.array([p.k_ep] * 3 + [p.k_er] * 3)
         self._scalars = np.array(
             [
@@ -401,18 +408,6 @@ class ClikRepulsive:
                 float(p.use_surface_distance), _MODE_ROWS[p.mode],
             ]
         )  # fmt: skip
-        self._limit_model: RobotModel | None = None
-        self._limit = np.zeros(0)
-
-    def joint_speed_limit(self, model: RobotModel) -> Vector:
-        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
-        if self._limit_model is not model:
-            self._limit = np.minimum(self.params.theta_dot_max, model.qd_max)
-            self._limit_model = model
-        return self._limit
-
-    def prepare(self, model: RobotModel) -> None:
-        """Nothing to set up before the first cycle (the protocol's hook)."""
 
     def step(
         self,
@@ -434,7 +429,7 @@ class ClikRepulsive:
         """
         del dt
         p = self.params
-        limit = self.joint_speed_limit(kin.model)
+        limit = self.joint_speed_limit
         fast = self._compiled_step(kin, task, scene, limit)
         if fast is not None:
             return fast

@@ -614,27 +614,25 @@ class ConfigurationControl:
     (the very array).
 
     Args:
+        model: The robot model it runs on (its limits and capsules); each
+            step's ``kin.model``.
         params: The parameters (see :class:`ConfigurationControlParams`).
     """
 
     name: ClassVar[str] = "configuration_control"
     Params: ClassVar[type[ConfigurationControlParams]] = ConfigurationControlParams
 
-    def __init__(self, params: ConfigurationControlParams | None = None) -> None:
+    def __init__(
+        self, model: RobotModel, params: ConfigurationControlParams | None = None
+    ) -> None:
         self.params = params if params is not None else ConfigurationControlParams()
         p = self.params
+        self.model = model
+        self.joint_speed_limit: Vector = np.minimum(p.theta_dot_max, model.qd_max)
+        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
         self._w_e = main_task_weights(p)
         self._k = np.array([p.k_pp] * 3 + [p.k_po] * 3)
         self._normaliser = np.array([1.0 / p.length] * 3 + [1.0] * 3)
-        self._limit_model: RobotModel | None = None
-        self._limit = np.zeros(0)
-
-    def joint_speed_limit(self, model: RobotModel) -> Vector:
-        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
-        if self._limit_model is not model:
-            self._limit = np.minimum(self.params.theta_dot_max, model.qd_max)
-            self._limit_model = model
-        return self._limit
 
     def step(
         self,
@@ -656,7 +654,7 @@ class ConfigurationControl:
         """
         del dt
         p = self.params
-        limit = self.joint_speed_limit(kin.model)
+        limit = self.joint_speed_limit
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         x_dot_r = np.concatenate([task.v_d, task.w_d]) + self._k * e  # eqs. 31-32
         j_e = kin.J
@@ -729,9 +727,6 @@ class ConfigurationControl:
             inside = inside[order[: p.max_tasks]]
         labels = [scene.pair_names(i) for i in inside.tolist()]
         return scene_task_rows(kin, scene, inside, p), labels, d_min
-
-    def prepare(self, model: RobotModel) -> None:
-        """Nothing to set up before the first cycle (the protocol's hook)."""
 
     def _self_tasks(self, scene: DistanceScene) -> ConstraintTasks:
         """SCA tasks of the scene's self pairs (none with ``self_collision`` off)."""

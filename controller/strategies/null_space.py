@@ -402,29 +402,24 @@ class NullSpace:
     no pair closer than ``d_a`` the output is the saturated ``qd_wbm``.
 
     Args:
+        model: The robot model it runs on (its limits and capsules); each
+            step's ``kin.model``.
         params: The parameters (see :class:`NullSpaceParams`).
     """
 
     name: ClassVar[str] = "null_space"
     Params: ClassVar[type[NullSpaceParams]] = NullSpaceParams
 
-    def __init__(self, params: NullSpaceParams | None = None) -> None:
+    def __init__(
+        self, model: RobotModel, params: NullSpaceParams | None = None
+    ) -> None:
         self.params = params if params is not None else NullSpaceParams()
         p = self.params
+        self.model = model
+        self.joint_speed_limit: Vector = np.minimum(p.theta_dot_max, model.qd_max)
+        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
         self._k = np.array([p.k_ep] * 3 + [p.k_er] * 3)
         self._levels = [np.array(rows) for rows in mode_levels(p.mode)]
-        self._limit_model: RobotModel | None = None
-        self._limit = np.zeros(0)
-
-    def joint_speed_limit(self, model: RobotModel) -> Vector:
-        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
-        if self._limit_model is not model:
-            self._limit = np.minimum(self.params.theta_dot_max, model.qd_max)
-            self._limit_model = model
-        return self._limit
-
-    def prepare(self, model: RobotModel) -> None:
-        """Nothing to set up before the first cycle (the protocol's hook)."""
 
     def step(
         self,
@@ -447,7 +442,7 @@ class NullSpace:
         """
         del dt
         p = self.params
-        limit = self.joint_speed_limit(kin.model)
+        limit = self.joint_speed_limit
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         rate = np.concatenate([task.v_d, task.w_d]) + self._k * e  # x_dot + K e
         qd_wbm, lam = dls_solve(kin.J, rate, p.epsilon, p.lambda_max)

@@ -583,20 +583,25 @@ class OrthogonalQp:
     virtual wall and sigmoid of eqs. 18-20, ``qd_slow`` and saturation.
 
     Args:
+        model: The robot model it runs on (its limits and capsules); each
+            step's ``kin.model``.
         params: The parameters (see :class:`OrthogonalQpParams`).
     """
 
     name: ClassVar[str] = "orthogonal_qp"
     Params: ClassVar[type[OrthogonalQpParams]] = OrthogonalQpParams
 
-    def __init__(self, params: OrthogonalQpParams | None = None) -> None:
+    def __init__(
+        self, model: RobotModel, params: OrthogonalQpParams | None = None
+    ) -> None:
         self.params = params if params is not None else OrthogonalQpParams()
         p = self.params
+        self.model = model
+        self.joint_speed_limit: Vector = np.minimum(p.theta_dot_max, model.qd_max)
+        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
         self._k = np.array([p.k_ep] * 3 + [p.k_er] * 3)
-        self._limit_model: RobotModel | None = None
-        self._limit = np.zeros(0)
-        self._movable = np.zeros(0, dtype=bool)
-        self._radii = np.zeros(0)
+        self._movable = model.capsule_links > 0
+        self._radii = model.capsule_radii
         self._prev_q: Vector | None = None
         self._prev_qd: Vector | None = None
         self._prev_dt = 0.0
@@ -608,18 +613,6 @@ class OrthogonalQp:
         self._prev_q = None
         self._prev_qd = None
         self.last = None
-
-    def joint_speed_limit(self, model: RobotModel) -> Vector:
-        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
-        if self._limit_model is not model:
-            self._limit = np.minimum(self.params.theta_dot_max, model.qd_max)
-            self._movable = model.capsule_links > 0
-            self._radii = model.capsule_radii
-            self._limit_model = model
-        return self._limit
-
-    def prepare(self, model: RobotModel) -> None:
-        """Nothing to set up before the first cycle (the protocol's hook)."""
 
     def step(
         self,
@@ -641,7 +634,7 @@ class OrthogonalQp:
             is ``d_min``).
         """
         p = self.params
-        limit = self.joint_speed_limit(kin.model)
+        limit = self.joint_speed_limit
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         x1 = np.concatenate([task.v_d, task.w_d]) + self._k * e
         qd_raw, lam = dls_solve(kin.J, x1, p.epsilon, p.lambda_max)

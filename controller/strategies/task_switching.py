@@ -352,31 +352,26 @@ class TaskSwitching:
     (:func:`controller.self_collision.self_obstacle_id`) when they act.
 
     Args:
+        model: The robot model it runs on (its limits and capsules); each
+            step's ``kin.model``.
         params: The parameters (see :class:`TaskSwitchingParams`).
     """
 
     name: ClassVar[str] = "task_switching"
     Params: ClassVar[type[TaskSwitchingParams]] = TaskSwitchingParams
 
-    def __init__(self, params: TaskSwitchingParams | None = None) -> None:
+    def __init__(
+        self, model: RobotModel, params: TaskSwitchingParams | None = None
+    ) -> None:
         self.params = params if params is not None else TaskSwitchingParams()
         p = self.params
+        self.model = model
+        self.joint_speed_limit: Vector = np.minimum(p.theta_dot_max, model.qd_max)
+        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
         self._k = np.array([p.k_ep] * 3 + [p.k_er] * 3)
         self._w_e = np.ones(6)
         self._d_cut = cut_off_distance(p.d_m, p.n, p.lambda_cut)
         self._d_cut_self = cut_off_distance(p.d_m_self, p.n, p.lambda_cut)
-        self._model: RobotModel | None = None
-        self._limit = np.zeros(0)
-
-    def joint_speed_limit(self, model: RobotModel) -> Vector:
-        """Per-joint limit ``min(theta_dot_max, qd_max[i])`` [rad/s], (n,)."""
-        if self._model is not model:
-            self._limit = np.minimum(self.params.theta_dot_max, model.qd_max)
-            self._model = model
-        return self._limit
-
-    def prepare(self, model: RobotModel) -> None:
-        """Nothing to set up before the first cycle (the protocol's hook)."""
 
     def step(
         self,
@@ -399,7 +394,7 @@ class TaskSwitching:
         p = self.params
         model = kin.model
         own = scene.self_pairs if p.self_collision else None
-        limit = self.joint_speed_limit(model)
+        limit = self.joint_speed_limit
         e = task_error(kin.p, kin.R, task.p_d, task.R_d)
         qd_lm, w_n = lm_step(kin.J, task.x_dot + self._k * e, e, self._w_e, p.w_n_bar)
         qd_lm = clamp_joint_limits(qd_lm, kin.q, model.q_min, model.q_max, dt)

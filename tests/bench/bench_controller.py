@@ -65,7 +65,7 @@ def _obstacles(n: int, rng: np.random.Generator, near: np.ndarray) -> list[Obsta
 
 def bench_step(calls: int, mode: str, strategy: str) -> dict[str, Any]:
     model = RobotModel.from_description(UR5E)
-    step = ControlStep(model, build_strategy(strategy, mode=mode))
+    step = ControlStep(model, build_strategy(strategy, model, mode=mode))
     q0 = np.array([0.0, -1.9, 1.9, -1.57, -1.57, 0.0])
     model.update(q0)
     p0 = model.tcp_position().copy()
@@ -106,7 +106,7 @@ def bench_cycle(calls: int, mode: str, strategy: str) -> dict[str, Any]:
             else None
         )
         policy = CyclePolicy(
-            ControlStep(model, build_strategy(strategy, mode=mode)), guard, layer
+            ControlStep(model, build_strategy(strategy, model, mode=mode)), guard, layer
         )
         model.update(q0)
         policy.prepare()

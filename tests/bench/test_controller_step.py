@@ -56,7 +56,7 @@ def _time_steps(
     mode: Mode, count: int, shape: Shape, *, fresh: bool = True
 ) -> tuple[float, float, float]:
     model = RobotModel.from_description(UR5E)
-    step = ControlStep(model, ClikRepulsive(ClikRepulsiveParams(mode=mode)))
+    step = ControlStep(model, ClikRepulsive(model, ClikRepulsiveParams(mode=mode)))
     p0, r0 = home_pose()
     reference = task_reference(p0 + 0.01, [0.1, 0.0, 0.0], r0)
     base = _obstacles(count, shape, seed=count)

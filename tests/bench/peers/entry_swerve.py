@@ -84,7 +84,9 @@ def main() -> int:
         SafetyParams(d_safe=D_SAFE, d_influence=D_INFLUENCE),
     )
     policy = CyclePolicy(
-        ControlStep(model, build_strategy(ns.strategy, mode="I"), self_collision),
+        ControlStep(
+            model, build_strategy(ns.strategy, model, mode="I"), self_collision
+        ),
         CommandGuard(ROBOT.qd_max, ROBOT.qdd_max, DT),
         layer,
     )

@@ -189,7 +189,7 @@ def test_dls_stays_bounded_at_singular_configurations() -> None:
         # The strategy saturates that into the joint limit, direction kept.
         p, r = kin.p, kin.R
         reference = task_reference(p + np.array([0.02, 0.0, 0.0]), [0.1, 0.0, 0.0], r)
-        result = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
+        result = ClikRepulsive(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
         assert np.all(np.isfinite(result.qd))
         assert np.max(np.abs(result.qd)) <= math.pi * (1 + 1e-12)
         assert result.damping == pytest.approx(1e-3)
@@ -324,7 +324,12 @@ def test_clik_converges_with_the_chosen_error_sign() -> None:
     target_p = p0 + np.array([0.03, -0.04, 0.02])
     reference = task_reference(target_p, np.zeros(3), target_r)
     result = simulate(
-        ClikRepulsive(), MODEL, HOME, lambda t: reference, lambda t: (), duration_s=2.0
+        ClikRepulsive(MODEL),
+        MODEL,
+        HOME,
+        lambda t: reference,
+        lambda t: (),
+        duration_s=2.0,
     )
     assert np.linalg.norm(result.p_tcp[-1] - target_p) < 1e-6
     assert rotation_angle(result.R_tcp[-1], target_r) < 1e-6
@@ -375,10 +380,10 @@ def test_saturation_preserves_direction_and_bounds_every_joint(qd: Array) -> Non
 
 
 def test_joint_limit_is_the_smaller_of_theta_dot_max_and_the_robot() -> None:
-    strategy = ClikRepulsive(ClikRepulsiveParams(theta_dot_max=2.0))
-    np.testing.assert_array_equal(strategy.joint_speed_limit(MODEL), np.full(6, 2.0))
-    strategy = ClikRepulsive(ClikRepulsiveParams(theta_dot_max=10.0))
-    np.testing.assert_array_equal(strategy.joint_speed_limit(MODEL), UR5E.qd_max)
+    strategy = ClikRepulsive(MODEL, ClikRepulsiveParams(theta_dot_max=2.0))
+    np.testing.assert_array_equal(strategy.joint_speed_limit, np.full(6, 2.0))
+    strategy = ClikRepulsive(MODEL, ClikRepulsiveParams(theta_dot_max=10.0))
+    np.testing.assert_array_equal(strategy.joint_speed_limit, UR5E.qd_max)
 
 
 # ------------------------------------------------------------ the step
@@ -397,7 +402,7 @@ def test_no_obstacle_output_is_the_pure_clik_output() -> None:
     p_d = kin.p + np.array([0.01, 0.02, -0.01])
     r_d = pin.exp3(np.array([0.02, 0.0, -0.01])) @ kin.R
     reference = task_reference(p_d, [0.05, 0.0, 0.0], r_d)
-    result = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
+    result = ClikRepulsive(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
     np.testing.assert_allclose(result.qd, _pure_clik(kin, p_d, r_d), atol=1e-10)
     np.testing.assert_array_equal(result.qd, result.qd_nominal)
     assert (result.a_v, result.critical_capsule, result.d_min) == (0.0, None, math.inf)
@@ -406,9 +411,9 @@ def test_no_obstacle_output_is_the_pure_clik_output() -> None:
 def test_obstacles_out_of_range_change_nothing() -> None:
     kin = _state(HOME)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
-    alone = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
+    alone = ClikRepulsive(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
     far = compute_scene(MODEL, [sphere([3.0, 3.0, 3.0]), sphere([-3.0, 0, 1], ident=2)])
-    result = ClikRepulsive().step(kin, reference, far, DT)
+    result = ClikRepulsive(MODEL).step(kin, reference, far, DT)
     np.testing.assert_array_equal(result.qd, alone.qd)
     assert result.a_v == 0.0
     assert result.d_min == pytest.approx(far.d_min)
@@ -423,7 +428,7 @@ def test_the_repulsion_term_imposes_the_mode_constraints(mode: Mode) -> None:
     segments = MODEL.capsule_segments()
     near = segments.p1[6] + np.array([0.0, 0.0, -0.12])  # under the wrist
     scene = compute_scene(MODEL, [sphere(near)])
-    result = ClikRepulsive(params).step(kin, reference, scene, DT)
+    result = ClikRepulsive(MODEL, params).step(kin, reference, scene, DT)
     assert result.saturation == 1.0
     assert result.a_v > 0.0
     qd_o = result.qd - result.qd_nominal
@@ -456,7 +461,7 @@ def test_critical_pair_is_the_deepest_inside_its_own_radius() -> None:
         velocity=[0.5, 0, 0],
     )
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    result = ClikRepulsive().step(
+    result = ClikRepulsive(MODEL).step(
         kin, reference, compute_scene(MODEL, [slow, fast]), DT
     )
     assert result.critical_obstacle == 2
@@ -470,8 +475,8 @@ def test_paper_distance_option_uses_d_o() -> None:
     obstacle = sphere(MODEL.capsule_segments().p1[7] + [0.0, 0.0, -0.215])
     reference = task_reference(kin.p, np.zeros(3), kin.R)
     scene = compute_scene(MODEL, [obstacle])
-    surface = ClikRepulsive().step(kin, reference, scene, DT)
-    paper = ClikRepulsive(ClikRepulsiveParams(use_surface_distance=False))
+    surface = ClikRepulsive(MODEL).step(kin, reference, scene, DT)
+    paper = ClikRepulsive(MODEL, ClikRepulsiveParams(use_surface_distance=False))
     assert surface.a_v > 0.0
     assert paper.step(kin, reference, scene, DT).a_v == 0.0
 
@@ -485,7 +490,7 @@ def test_static_sphere_on_the_path_is_avoided_and_the_goal_reached(mode: Mode) -
     goal = p0 + np.array([0.0, 0.6, 0.0])
     obstacles = (sphere(0.5 * (p0 + goal) + [0.0, 0.0, -0.03]),)
     result = simulate(
-        ClikRepulsive(ClikRepulsiveParams(mode=mode)),
+        ClikRepulsive(MODEL, ClikRepulsiveParams(mode=mode)),
         MODEL,
         HOME,
         straight_line(p0, goal, r0, 5.0),
@@ -507,7 +512,7 @@ def _sideways_push(mode: Mode) -> tuple[SimulationResult, Array, Array]:
         p0 + np.array([0.15, 0.35, 0.1]), np.array([0.0, -0.2, -0.05]), 3.0
     )
     result = simulate(
-        ClikRepulsive(ClikRepulsiveParams(mode=mode)),
+        ClikRepulsive(MODEL, ClikRepulsiveParams(mode=mode)),
         MODEL,
         HOME,
         hold(p0, r0),
@@ -557,13 +562,15 @@ def test_mode_i_is_free_to_tilt_the_tool() -> None:
 
 def test_control_step_composes_model_scene_and_strategy() -> None:
     model = RobotModel.from_description(UR5E)
-    step = ControlStep(model, ClikRepulsive())
+    step = ControlStep(model, ClikRepulsive(model))
     p0, r0 = home_pose()
     obstacles = (sphere(p0 + np.array([0.0, 0.12, -0.03])),)
     reference = task_reference(p0, [0.0, 0.05, 0.0], r0)
     result = step.compute(HOME, obstacles, reference, DT)
     kin = _state(HOME)
-    expected = ClikRepulsive().step(kin, reference, compute_scene(MODEL, obstacles), DT)
+    expected = ClikRepulsive(MODEL).step(
+        kin, reference, compute_scene(MODEL, obstacles), DT
+    )
     np.testing.assert_allclose(result.qd, expected.qd, atol=1e-12)
     assert step.last_scene is not None and len(step.last_scene) == len(UR5E.capsules)
 
@@ -579,7 +586,7 @@ def _axis_rollout(params: ClikRepulsiveParams) -> tuple[SimulationResult, float]
     MODEL.update(AXIS_Q0)
     p0, r0 = MODEL.tcp_position().copy(), MODEL.tcp_rotation().copy()
     result = simulate(
-        ClikRepulsive(params),
+        ClikRepulsive(MODEL, params),
         MODEL,
         AXIS_Q0,
         hold(p0, r0),
@@ -611,7 +618,7 @@ def test_elbow_axis_approach_is_a_push_the_elbow_cannot_follow() -> None:
     kin = _state(AXIS_Q0)
     reference = task_reference(kin.p, np.zeros(3), kin.R)
     scene = compute_scene(MODEL, AXIS.obstacles_at(2.0))
-    paper = ClikRepulsive(ClikRepulsiveParams(push_damping=False))
+    paper = ClikRepulsive(MODEL, ClikRepulsiveParams(push_damping=False))
     whirl = paper.step(kin, reference, scene, DT)
     assert whirl.critical_capsule == "elbow"
     assert 0.0 < whirl.a_v < 0.3
@@ -624,7 +631,7 @@ def test_elbow_axis_approach_is_a_push_the_elbow_cannot_follow() -> None:
     assert alpha == pytest.approx(math.hypot(sigma[1], 1e-3), rel=0.01)
     assert abs(whirl.qd[0]) == pytest.approx(math.pi)
     assert whirl.saturation < 0.05
-    damped = ClikRepulsive().step(kin, reference, scene, DT)
+    damped = ClikRepulsive(MODEL).step(kin, reference, scene, DT)
     assert damped.saturation == 1.0
     # lambda^2 = lambda_p^2 + push_epsilon^2 - alpha^2 = push_epsilon^2 -
     # sigma^2: the 3.4e-4 direction's gain is sigma / push_epsilon^2.
@@ -675,7 +682,9 @@ def test_the_paper_cases_never_engage_the_push_damping(name: str) -> None:
 
     runs = [
         simulate(
-            ClikRepulsive(ClikRepulsiveParams(mode=Mode.FIXED_ORIENTATION, **extra)),
+            ClikRepulsive(
+                MODEL, ClikRepulsiveParams(mode=Mode.FIXED_ORIENTATION, **extra)
+            ),
             MODEL,
             q0,
             reference,
@@ -712,10 +721,10 @@ def test_the_compiled_step_is_the_numpy_step(
         kin.p + rng.normal(size=3) * 0.05, rng.normal(size=3) * 0.2, kin.R
     )
     params = ClikRepulsiveParams(mode=mode, use_surface_distance=surface)
-    compiled = ClikRepulsive(params).step(kin, reference, scene, DT)
+    compiled = ClikRepulsive(model, params).step(kin, reference, scene, DT)
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(native, "clik_step", lambda *args: 0)
-        numpy_form = ClikRepulsive(params).step(kin, reference, scene, DT)
+        numpy_form = ClikRepulsive(model, params).step(kin, reference, scene, DT)
     np.testing.assert_allclose(compiled.qd, numpy_form.qd, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(
         compiled.qd_nominal, numpy_form.qd_nominal, rtol=1e-9, atol=1e-9
@@ -740,7 +749,7 @@ def test_the_compiled_step_declines_where_eq_2_needs_damping() -> None:
     kin = KinematicState.from_model(model)
     scene = compute_scene(model, [])
     reference = task_reference(kin.p + 0.01, np.zeros(3), kin.R)
-    strategy = ClikRepulsive()
-    limit = strategy.joint_speed_limit(model)
+    strategy = ClikRepulsive(model)
+    limit = strategy.joint_speed_limit
     assert strategy._compiled_step(kin, reference, scene, limit) is None
     assert strategy.step(kin, reference, scene, DT).damping > 0.0

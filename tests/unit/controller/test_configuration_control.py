@@ -83,8 +83,10 @@ def _state(q: Array, model: RobotModel = MODEL) -> KinematicState:
     return KinematicState.from_model(model)
 
 
-def _no_self(mode: Mode = Mode.SIX_DOF) -> ConfigurationControl:
-    return ConfigurationControl(replace(PARAMS, self_collision=False, mode=mode))
+def _no_self(
+    mode: Mode = Mode.SIX_DOF, model: RobotModel = MODEL
+) -> ConfigurationControl:
+    return ConfigurationControl(model, replace(PARAMS, self_collision=False, mode=mode))
 
 
 # ------------------------------------------------------------ parameters
@@ -424,7 +426,7 @@ def test_max_tasks_keeps_the_closest() -> None:
     ]
     scene = compute_scene(MODEL, near)
     p = replace(PARAMS, max_tasks=3, self_collision=False)
-    tasks, labels, _ = ConfigurationControl(p)._obstacle_tasks(kin, scene)
+    tasks, labels, _ = ConfigurationControl(MODEL, p)._obstacle_tasks(kin, scene)
     inside = np.sort(scene.d[scene.d < p.d_soi])
     assert tasks.size == 3
     np.testing.assert_allclose(np.sort(tasks.d), inside[:3])
@@ -462,7 +464,7 @@ def test_seven_dof_uses_the_self_motion() -> None:
     tangent = np.cross(wrist - shoulder, elbow - shoulder)
     tangent /= np.linalg.norm(tangent)
     scene = compute_scene(model, [sphere(elbow + 0.15 * tangent, 0.03)])
-    result = _no_self().step(kin, reference, scene, DT)
+    result = _no_self(model=model).step(kin, reference, scene, DT)
     assert result.qd.shape == (7,)
     assert result.a_v > 0.0
     assert result.saturation == 1.0
@@ -493,20 +495,22 @@ def test_self_pairs_come_in_the_scene_as_additional_tasks() -> None:
     tasks = self_scene_tasks(scene.self_pairs, p)
     assert tasks.size > 0
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    result = ConfigurationControl(p).step(kin, reference, scene, DT)
-    plain = ConfigurationControl(replace(p, self_collision=False)).step(
+    result = ConfigurationControl(model, p).step(kin, reference, scene, DT)
+    plain = ConfigurationControl(model, replace(p, self_collision=False)).step(
         kin, reference, scene, DT
     )
     np.testing.assert_array_equal(result.qd_nominal, plain.qd)
     heaviest = int(np.argmax(tasks.W_c))
     assert float(tasks.J_c[heaviest] @ result.qd) < -1e-3  # the two points part
     # Without the set in the scene there is nothing to avoid.
-    bare = ConfigurationControl(p).step(kin, reference, compute_scene(model, []), DT)
+    bare = ConfigurationControl(model, p).step(
+        kin, reference, compute_scene(model, []), DT
+    )
     np.testing.assert_array_equal(bare.qd, plain.qd)
     # Pairs outside d_soi_self add nothing.
     far = replace(p, d_soi_self=1e-3)
     assert scene.self_pairs.d_min > far.d_soi_self
-    idle = ConfigurationControl(far).step(kin, reference, scene, DT)
+    idle = ConfigurationControl(model, far).step(kin, reference, scene, DT)
     np.testing.assert_array_equal(idle.qd, plain.qd)
 
 
@@ -534,7 +538,7 @@ def test_sca_keeps_the_wrist_off_the_arm() -> None:
     goal = np.array([0.0, -0.13, 0.25])
     runs = {}
     for enabled in (True, False):
-        strategy = ConfigurationControl(replace(PARAMS, self_collision=enabled))
+        strategy = ConfigurationControl(model, replace(PARAMS, self_collision=enabled))
         result = simulate(
             strategy, model, HOME, hold(goal, r0), lambda t: (), duration_s=2.0
         )
@@ -564,7 +568,7 @@ def test_case2_static_sphere_on_the_path() -> None:
         return task_reference(ref.position, v_d, r0)
 
     result = simulate(
-        _no_self(),
+        _no_self(model=model),
         model,
         q0,
         reference,

@@ -53,7 +53,7 @@ def test_task_reference_refuses_bad_input(
 
 def test_control_step_updates_the_model_first() -> None:
     model = RobotModel.from_description(UR5E)
-    step = ControlStep(model, build_strategy("clik_repulsive", mode="III"))
+    step = ControlStep(model, build_strategy("clik_repulsive", model, mode="III"))
     q = HOME + 0.05
     p0, r0 = home_pose()
     result = step.compute(q, (), task_reference(p0, np.zeros(3), r0), DT)
@@ -69,7 +69,7 @@ def test_simulation_integrates_the_commands_exactly() -> None:
     goal = p0 + np.array([0.1, 0.0, -0.05])
     obstacles = (sphere(p0 + np.array([0.05, 0.1, 0.0]), ident=9),)
     result = simulate(
-        ClikRepulsive(),
+        ClikRepulsive(model),
         model,
         HOME,
         straight_line(p0, goal, r0, 1.0),
@@ -98,7 +98,7 @@ def test_simulation_without_obstacles_records_none() -> None:
     model = RobotModel.from_description(UR5E)
     p0, r0 = home_pose()
     result = simulate(
-        ClikRepulsive(), model, HOME, hold(p0, r0), lambda t: (), duration_s=0.1
+        ClikRepulsive(model), model, HOME, hold(p0, r0), lambda t: (), duration_s=0.1
     )
     assert np.all(result.critical_obstacle == NO_OBSTACLE)
     assert np.all(np.isinf(result.d_min))
@@ -117,7 +117,7 @@ def test_simulation_refuses_bad_arguments(
     p0, r0 = home_pose()
     with pytest.raises(ValueError, match="must"):
         simulate(
-            ClikRepulsive(),
+            ClikRepulsive(model),
             model,
             q0,
             hold(p0, r0),

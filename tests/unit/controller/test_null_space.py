@@ -184,11 +184,11 @@ def _wrist_pair(
 def test_no_obstacle_gives_the_clik_velocity() -> None:
     kin = _state(Q)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
-    result = NullSpace().step(kin, reference, compute_scene(MODEL, []), DT)
+    result = NullSpace(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
     rate = np.r_[reference.v_d + 10.0 * (reference.p_d - kin.p), np.zeros(3)]
     np.testing.assert_allclose(result.qd, np.linalg.solve(kin.J, rate), atol=1e-9)
     far = compute_scene(MODEL, [sphere([3.0, 3.0, 3.0])])
-    far_result = NullSpace().step(kin, reference, far, DT)
+    far_result = NullSpace(MODEL).step(kin, reference, far, DT)
     np.testing.assert_array_equal(far_result.qd, result.qd)
     assert far_result.a_v == 0.0 and far_result.critical_obstacle == 1
 
@@ -200,7 +200,7 @@ def test_full_activation_imposes_the_constraint_and_the_mode_rows(mode: Mode) ->
     reference = task_reference(kin.p, [0.02, 0.0, 0.0], kin.R)
     one, pairs = _wrist_pair(kin, 0.03)  # inside d_full: f = 1
     (pair,) = pairs
-    result = NullSpace(params).step(kin, reference, one, DT)
+    result = NullSpace(MODEL, params).step(kin, reference, one, DT)
     assert result.a_v == 1.0 and result.saturation == 1.0
     # Eq. 12's row: the critical point moves along the closest-point line
     # at y_dot_ca = min(k_ca (d_a - d), v_ca) = min(10 * 0.12, 1) = 1 m/s.
@@ -214,7 +214,7 @@ def test_full_activation_imposes_the_constraint_and_the_mode_rows(mode: Mode) ->
 
 def test_blend_is_linear_in_f_between_the_two_velocities() -> None:
     params = NullSpaceParams(v_ca=0.05)  # small: no saturation
-    strategy = NullSpace(params)
+    strategy = NullSpace(MODEL, params)
     kin = _state(Q)
     reference = task_reference(kin.p, [0.0, -0.05, 0.0], kin.R)
     one, pairs = _wrist_pair(kin, 0.1)
@@ -237,12 +237,12 @@ def test_one_sided_constraint_leaves_a_receding_link_alone() -> None:
     qd_away = 2.0 * j_ca / float(j_ca @ j_ca)
     v = kin.J @ qd_away
     reference = task_reference(kin.p, v[:3], kin.R)._replace(w_d=v[3:])
-    one_sided = NullSpace(NullSpaceParams(theta_dot_max=100.0)).step(
+    one_sided = NullSpace(MODEL, NullSpaceParams(theta_dot_max=100.0)).step(
         kin, reference, one, DT
     )
     np.testing.assert_allclose(one_sided.qd, one_sided.qd_nominal, atol=1e-9)
     two_sided = NullSpace(
-        NullSpaceParams(theta_dot_max=100.0, one_sided=False, lambda_max_a=0.0)
+        MODEL, NullSpaceParams(theta_dot_max=100.0, one_sided=False, lambda_max_a=0.0)
     ).step(kin, reference, one, DT)
     assert float(j_ca @ two_sided.qd) == pytest.approx(1.0, abs=1e-8)  # slowed
 
@@ -261,7 +261,7 @@ def test_several_pairs_in_range_each_get_a_constraint_row() -> None:
     assert all(p.d < 0.05 for p in pairs)
     params = NullSpaceParams(one_sided=False, lambda_max_a=0.0, v_ca=0.2)
     reference = task_reference(kin.p, [0.0, 0.0, 0.0], kin.R)
-    result = NullSpace(params).step(kin, reference, one, DT)
+    result = NullSpace(MODEL, params).step(kin, reference, one, DT)
     assert result.saturation == 1.0
     for pair in pairs:
         target = avoidance_velocity(pair.d, 0.15, 10.0, 0.2)
@@ -321,7 +321,7 @@ def test_levels_below_the_constraint_are_the_lexicographic_optimum(mode: Mode) -
     one = only_pairs(scene, [scene.argmin()])
     (pair,) = pairs
     assert pair.capsule == "wrist_1" and pair.d == pytest.approx(0.03)
-    result = NullSpace(params).step(kin, reference, one, DT)
+    result = NullSpace(MODEL, params).step(kin, reference, one, DT)
     assert result.a_v == 1.0 and result.saturation == 1.0
     gains = np.r_[[10.0] * 3, [30.0] * 3]  # K = diag(k_ep I_3, k_er I_3)
     rate = np.r_[reference.v_d, reference.w_d] + gains * result.e
@@ -349,7 +349,7 @@ def test_static_sphere_on_the_path_is_avoided_and_the_goal_reached(mode: Mode) -
     goal = p0 + np.array([0.0, 0.6, 0.0])
     obstacles = (sphere(0.5 * (p0 + goal) + [0.0, 0.0, -0.025]),)
     result = simulate(
-        NullSpace(NullSpaceParams(mode=mode)),
+        NullSpace(MODEL, NullSpaceParams(mode=mode)),
         MODEL,
         HOME,
         straight_line(p0, goal, r0, 5.0),
@@ -383,7 +383,7 @@ def _scenario_rollout(name: str, mode: Mode) -> dict[str, float]:
         return TaskReference(np.asarray(ref.position), r0, v_d, zero)
 
     result = simulate(
-        NullSpace(NullSpaceParams(mode=mode)),
+        NullSpace(MODEL, NullSpaceParams(mode=mode)),
         MODEL,
         q0,
         reference,

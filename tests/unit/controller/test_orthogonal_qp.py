@@ -382,8 +382,8 @@ def test_parameters_are_validated_naming_the_key() -> None:
 def test_nominal_is_clik_without_obstacles_in_range() -> None:
     kin = _state(MODEL, HOME + 0.1)
     reference = task_reference(kin.p + 0.02, [0.05, 0.0, -0.02], kin.R)
-    clik = ClikRepulsive().step(kin, reference, compute_scene(MODEL, []), DT)
-    ours = OrthogonalQp().step(kin, reference, compute_scene(MODEL, []), DT)
+    clik = ClikRepulsive(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
+    ours = OrthogonalQp(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
     # The same eq. 2, to rounding: clik_repulsive runs it compiled
     # (kernels.clik_step), orthogonal_qp through numpy.
     np.testing.assert_allclose(ours.qd, clik.qd, rtol=1e-12, atol=1e-15)
@@ -391,7 +391,7 @@ def test_nominal_is_clik_without_obstacles_in_range() -> None:
     far = compute_scene(MODEL, [sphere(kin.p + np.array([0.0, 0.0, -0.3]))])
     assert far.d.min() > OrthogonalQpParams().d_min
     np.testing.assert_array_equal(
-        OrthogonalQp().step(kin, reference, far, DT).qd, ours.qd
+        OrthogonalQp(MODEL).step(kin, reference, far, DT).qd, ours.qd
     )
 
 
@@ -414,7 +414,7 @@ def test_end_effector_obstacle_on_a_6_dof_arm_gives_the_task_up() -> None:
     # The paper's Fig. 8 case: no redundancy left at the TCP, so g_2 decides
     # and the avoidance is orthogonal to z_c.
     kin, reference, scene = _near_tcp(0.08)
-    strategy = OrthogonalQp()
+    strategy = OrthogonalQp(MODEL)
     result = strategy.step(kin, reference, scene, DT)
     last = strategy.last
     assert last is not None
@@ -442,7 +442,7 @@ def test_redundant_arm_keeps_the_task_where_self_motion_allows() -> None:
     out /= np.linalg.norm(out)
     scene = compute_scene(model, [sphere(elbow + out * (0.06 + 0.05 + 0.1))])
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    strategy = OrthogonalQp(OrthogonalQpParams(d_min=0.15))
+    strategy = OrthogonalQp(model, OrthogonalQpParams(d_min=0.15))
     result = strategy.step(kin, reference, scene, DT)
     last = strategy.last
     assert last is not None
@@ -460,7 +460,7 @@ def test_redundant_arm_keeps_the_task_where_self_motion_allows() -> None:
 
 def test_virtual_wall_dominates_close_and_slow_zone_limits_speed() -> None:
     kin, reference, scene = _near_tcp(0.01)
-    strategy = OrthogonalQp()
+    strategy = OrthogonalQp(MODEL)
     result = strategy.step(kin, reference, scene, DT)
     pair = scene[scene.argmin()]
     assert strategy.last is not None
@@ -474,9 +474,9 @@ def test_command_is_continuous_at_d_min() -> None:
     d_min = OrthogonalQpParams().d_min
     kin, _, inside = _near_tcp(d_min - 1e-4)
     reference = task_reference(kin.p, [0.0, 0.1, 0.0], kin.R)
-    a = OrthogonalQp().step(kin, reference, inside, DT).qd
+    a = OrthogonalQp(MODEL).step(kin, reference, inside, DT).qd
     kin, _, outside = _near_tcp(d_min + 1e-4)
-    b = OrthogonalQp().step(kin, reference, outside, DT).qd
+    b = OrthogonalQp(MODEL).step(kin, reference, outside, DT).qd
     np.testing.assert_allclose(a, b, atol=1e-3 * np.abs(b).max())
 
 
@@ -486,7 +486,7 @@ def test_failed_qp_falls_back_to_the_wall(monkeypatch: pytest.MonkeyPatch) -> No
 
     monkeypatch.setattr(oqp, "solve_batch", broken)
     kin, reference, scene = _near_tcp(0.06)
-    strategy = OrthogonalQp()
+    strategy = OrthogonalQp(MODEL)
     result = strategy.step(kin, reference, scene, DT)
     assert strategy.last is not None
     assert strategy.last.fallback
@@ -497,14 +497,14 @@ def test_failed_qp_falls_back_to_the_wall(monkeypatch: pytest.MonkeyPatch) -> No
 
 def test_memory_is_reset_safe() -> None:
     kin, reference, scene = _near_tcp(0.08)
-    strategy = OrthogonalQp()
+    strategy = OrthogonalQp(MODEL)
     first = strategy.step(kin, reference, scene, DT).qd
     again = strategy.step(kin, reference, scene, DT).qd  # remembers the motion
     strategy.reset()
     np.testing.assert_array_equal(strategy.step(kin, reference, scene, DT).qd, first)
     assert np.all(np.isfinite(again))
     # A jump in q makes the memory stale: as fresh.
-    fresh = OrthogonalQp()
+    fresh = OrthogonalQp(MODEL)
     fresh.step(_state(MODEL, HOME + 0.3), reference, compute_scene(MODEL, []), DT)
     kin, reference, scene = _near_tcp(0.08)
     np.testing.assert_array_equal(fresh.step(kin, reference, scene, DT).qd, first)
@@ -520,7 +520,7 @@ def test_static_sphere_on_the_path_is_passed(mode: str) -> None:
     goal = p0 + np.array([0.0, 0.6, 0.0])
     obstacle = (sphere(p0 + np.array([0.0, 0.3, -0.025])),)
     result = simulate(
-        build_strategy("orthogonal_qp", mode=mode),
+        build_strategy("orthogonal_qp", model, mode=mode),
         model,
         q0,
         straight_line(p0, goal, r0, 3.0),
@@ -542,7 +542,7 @@ def test_holding_arm_dodges_a_passing_sphere() -> None:
         return (sphere(start + np.array([0.0, 0.15, 0.0]) * min(t, 4.0), ident=1),)
 
     result = simulate(
-        OrthogonalQp(), MODEL, HOME, hold(p0, r0), obstacles, duration_s=5.0
+        OrthogonalQp(MODEL), MODEL, HOME, hold(p0, r0), obstacles, duration_s=5.0
     )
     clearance = [
         ground_truth_clearance(q, obstacles(t))

@@ -232,10 +232,10 @@ def _frozen_run(safety: SafetyLayer | None) -> tuple[Any, list[float]]:
     thawed = lambda t: _crossing(t) if t >= 2.5 else feed(t)  # noqa: E731
     age_fn = lambda t: 0.0 if t >= 2.5 else age(t)  # noqa: E731
     p0, r0 = home_pose()
+    model = RobotModel.from_description(UR5E)
     result = simulate(
-        build_strategy("clik_repulsive"), RobotModel.from_description(UR5E), HOME,
-        hold(p0, r0), thawed, duration_s=4.0, guard=_guard(), safety=safety,
-        age_fn=age_fn,
+        build_strategy("clik_repulsive", model), model, HOME, hold(p0, r0), thawed,
+        duration_s=4.0, guard=_guard(), safety=safety, age_fn=age_fn,
     )  # fmt: skip
     truth = [
         ground_truth_clearance(q, _crossing(t))
@@ -262,8 +262,8 @@ def test_a_goal_inside_a_sphere_is_reported_blocked_and_the_arm_holds_still() ->
     p0, r0 = home_pose()
     goal = p0 + np.array([0.0, -0.3, 0.0])
     ball = (sphere(goal, 0.06, 4),)
-    strategy = build_strategy("clik_repulsive")
     model = RobotModel.from_description(UR5E)
+    strategy = build_strategy("clik_repulsive", model)
     result = simulate(
         strategy, model, HOME, straight_line(p0, goal, r0, 2.0), lambda t: ball,
         duration_s=5.0, guard=_guard(), safety=_layer(),
@@ -285,10 +285,11 @@ def test_dodging_a_passing_sphere_is_not_blocked() -> None:
     # carried along by the sphere), and the goal is reached.
     scenario = load_scenario("case3")
     p0, r0 = home_pose_of_q(scenario.q0)
+    model = RobotModel.from_description(UR5E)
     result = simulate(
-        build_strategy("clik_repulsive"), RobotModel.from_description(UR5E),
-        np.array(scenario.q0), hold(p0, r0), scenario.obstacles_at,
-        duration_s=scenario.duration_s + 1.0, guard=_guard(), safety=_layer(),
+        build_strategy("clik_repulsive", model), model, np.array(scenario.q0),
+        hold(p0, r0), scenario.obstacles_at, duration_s=scenario.duration_s + 1.0,
+        guard=_guard(), safety=_layer(),
     )  # fmt: skip
     assert result.policy.blocked.episodes == 0
     model = RobotModel.from_description(UR5E)
@@ -304,7 +305,7 @@ def _blocked_goal_policy() -> tuple[CyclePolicy, Callable[[float], TaskReference
     model = RobotModel.from_description(UR5E)
     model.update(HOME)
     policy = CyclePolicy(
-        ControlStep(model, build_strategy("clik_repulsive")), _guard(), _layer()
+        ControlStep(model, build_strategy("clik_repulsive", model)), _guard(), _layer()
     )
     policy.prepare()
     policy.reset(np.zeros(6))

@@ -113,7 +113,7 @@ def test_repulsion_is_the_joint_space_gradient_descent_of_the_potential() -> Non
     scene = compute_scene(MODEL, obstacles)
     assert np.count_nonzero(scene.d < p.rho_0) >= 2  # several pairs summed
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    result = PotentialField(p).step(kin, reference, scene, DT)
+    result = PotentialField(MODEL, p).step(kin, reference, scene, DT)
     assert result.saturation == 1.0
     qd_rep = result.qd - result.qd_nominal
     numeric = np.zeros(6)
@@ -131,11 +131,11 @@ def test_repulsion_is_the_joint_space_gradient_descent_of_the_potential() -> Non
 def test_no_pair_in_range_gives_the_clik_velocity() -> None:
     kin = _state(Q)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
-    alone = PotentialField().step(kin, reference, compute_scene(MODEL, []), DT)
+    alone = PotentialField(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
     rate = np.r_[reference.v_d + 10.0 * (reference.p_d - kin.p), np.zeros(3)]
     np.testing.assert_allclose(alone.qd, np.linalg.solve(kin.J, rate), atol=1e-9)
     far = compute_scene(MODEL, [sphere([3.0, 0.0, 3.0])])
-    result = PotentialField().step(kin, reference, far, DT)
+    result = PotentialField(MODEL).step(kin, reference, far, DT)
     np.testing.assert_array_equal(result.qd, alone.qd)
     assert (result.a_v, result.critical_obstacle) == (0.0, 1)
 
@@ -146,7 +146,7 @@ def test_mode_projection_keeps_the_tool_rotation(mode: Mode) -> None:
     kin = _state(Q)
     scene = compute_scene(MODEL, [sphere(_under_wrist())])
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    result = PotentialField(p).step(kin, reference, scene, DT)
+    result = PotentialField(MODEL, p).step(kin, reference, scene, DT)
     assert result.saturation == 1.0 and result.a_v > 0.0
     omega = kin.J[3:] @ (result.qd - result.qd_nominal)
     if mode is Mode.SCHOENFLIES:
@@ -161,7 +161,7 @@ def test_penetration_is_floored_and_finite() -> None:
     kin = _state(Q)
     centre = MODEL.capsule_segments().p1[6]  # on the wrist axis: d < 0
     scene = compute_scene(MODEL, [sphere(centre)])
-    result = PotentialField().step(
+    result = PotentialField(MODEL).step(
         kin, task_reference(kin.p, [0, 0, 0], kin.R), scene, DT
     )
     assert scene.d_min < 0.0
@@ -177,7 +177,7 @@ def test_static_sphere_below_the_path_is_passed() -> None:
     goal = p0 + np.array([0.0, 0.6, 0.0])
     obstacles = (sphere(0.5 * (p0 + goal) + [0.0, 0.0, -0.025]),)
     result = simulate(
-        PotentialField(),
+        PotentialField(MODEL),
         MODEL,
         HOME,
         straight_line(p0, goal, r0, 5.0),
@@ -197,7 +197,7 @@ def test_a_goal_behind_the_obstacle_is_a_local_minimum() -> None:
     goal = p0 + np.array([0.0, 0.3, 0.0])
     obstacles = (sphere(p0 + np.array([0.0, 0.15, 0.0])),)
     result = simulate(
-        PotentialField(),
+        PotentialField(MODEL),
         MODEL,
         HOME,
         hold(goal, r0),
@@ -207,11 +207,11 @@ def test_a_goal_behind_the_obstacle_is_a_local_minimum() -> None:
     assert np.linalg.norm(result.qd[-1]) < 1e-6  # at rest...
     assert np.linalg.norm(result.p_tcp[-1] - goal) > 0.03  # ...but not there
     kin = _state(result.q_end)
-    last = PotentialField().step(
+    last = PotentialField(MODEL).step(
         kin, hold(goal, r0)(0.0), compute_scene(MODEL, obstacles), DT
     )
     assert np.linalg.norm(last.qd_nominal) > 0.1  # the pull is still there
     no_obstacle = simulate(
-        PotentialField(), MODEL, HOME, hold(goal, r0), lambda t: (), duration_s=3.0
+        PotentialField(MODEL), MODEL, HOME, hold(goal, r0), lambda t: (), duration_s=3.0
     )
     assert np.linalg.norm(no_obstacle.p_tcp[-1] - goal) < 1e-4

@@ -56,8 +56,8 @@ task_offsets = arrays(np.float64, (3,), elements=st.floats(-0.3, 0.3))
 obstacle_offsets = arrays(np.float64, (3,), elements=st.floats(-0.3, 0.3))
 
 
-def _build(cls: type[AvoidanceStrategy]) -> AvoidanceStrategy:
-    return cls()
+def _build(cls: type[AvoidanceStrategy], model: RobotModel) -> AvoidanceStrategy:
+    return cls(model)
 
 
 def _state(q: Array, model: RobotModel = MODEL) -> KinematicState:
@@ -81,12 +81,12 @@ def test_registry_keys_are_the_strategy_names() -> None:
     assert REGISTRY
     for name, cls in REGISTRY.items():
         assert cls.name == name
-        assert build_strategy(name).name == name
+        assert build_strategy(name, MODEL).name == name
 
 
 def test_unknown_strategy_is_a_config_error() -> None:
     with pytest.raises(ConfigError) as caught:
-        build_strategy("telepathy")
+        build_strategy("telepathy", MODEL)
     assert caught.value.key == "controller.strategy"
 
 
@@ -94,16 +94,16 @@ def test_the_mode_is_the_deployments_and_not_a_table_key(
     strategy_class: type[AvoidanceStrategy],
 ) -> None:
     name = strategy_class.name
-    assert strategy_class().params.mode is Mode.SIX_DOF
-    assert build_strategy(name, mode="II").params.mode is Mode.SCHOENFLIES
-    assert build_strategy(name, mode=Mode.FIXED_ORIENTATION).params.mode is (
+    assert strategy_class(MODEL).params.mode is Mode.SIX_DOF
+    assert build_strategy(name, MODEL, mode="II").params.mode is Mode.SCHOENFLIES
+    assert build_strategy(name, MODEL, mode=Mode.FIXED_ORIENTATION).params.mode is (
         Mode.FIXED_ORIENTATION
     )
     with pytest.raises(ConfigError) as caught:
-        build_strategy(name, mode="V")
+        build_strategy(name, MODEL, mode="V")
     assert caught.value.key == "controller.mode"
     with pytest.raises(ConfigError) as caught:
-        build_strategy(name, params={"mode": "II"})
+        build_strategy(name, MODEL, params={"mode": "II"})
     assert caught.value.key == f"controller.strategy.{name}.mode"
     assert "controller.mode" in caught.value.reason
 
@@ -111,7 +111,7 @@ def test_the_mode_is_the_deployments_and_not_a_table_key(
 def test_params_are_a_frozen_dataclass_of_the_strategy(
     strategy_class: type[AvoidanceStrategy],
 ) -> None:
-    params = strategy_class().params
+    params = strategy_class(MODEL).params
     assert type(params) is strategy_class.Params
     assert dataclasses.is_dataclass(params)
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -137,7 +137,7 @@ def test_output_shape_finite_and_within_joint_limits(
     speed: float,
 ) -> None:
     model = MODELS[robot.name]
-    strategy = _build(cls)
+    strategy = _build(cls, model)
     kin = _state(np.array(robot.home_q) + dq[: robot.dof], model)
     reference = task_reference(kin.p + dp, 5.0 * dp, kin.R)  # large errors too
     obstacle = sphere(kin.p + obstacle_offset, 0.05, 1, [speed, 0.0, 0.0])
@@ -153,7 +153,7 @@ def test_no_obstacles_gives_the_nominal_output(
     strategy_class: type[AvoidanceStrategy], robot: RobotDescription
 ) -> None:
     model = MODELS[robot.name]
-    strategy = _build(strategy_class)
+    strategy = _build(strategy_class, model)
     kin = _state(np.array(robot.home_q) + 0.1, model)
     reference = task_reference(kin.p + 0.02, [0.05, 0.0, -0.02], kin.R)
     empty = strategy.step(kin, reference, compute_scene(model, []), DT)
@@ -176,7 +176,7 @@ def test_closing_obstacle_never_pushes_clearance_below_zero(
         p0 + np.array([0.15, 0.35, 0.1]), np.array([0.0, -0.2, -0.05]), 3.0
     )
     result = simulate(
-        _build(strategy_class),
+        _build(strategy_class, model),
         model,
         np.array(robot.home_q),
         hold(p0, r0),
@@ -243,7 +243,7 @@ def test_with_the_layer_a_closing_obstacle_never_touches(
         )
         layer = SafetyLayer(robot.qd_max, robot.qdd_max, robot.q_min, robot.q_max, DT)
         result = simulate(
-            _build(strategy_class), model, np.array(robot.home_q), hold(p0, r0),
+            _build(strategy_class, model), model, np.array(robot.home_q), hold(p0, r0),
             obstacles, duration_s=stop_s + 1.0,
             guard=CommandGuard(robot.qd_max, robot.qdd_max, DT), safety=layer,
         )  # fmt: skip

@@ -203,7 +203,7 @@ def _approach(kin: KinematicState, towards: Array, speed: float) -> TaskReferenc
 
 
 def test_far_obstacle_gives_the_nominal_lm_step() -> None:
-    strategy = TaskSwitching(TaskSwitchingParams(self_collision=False))
+    strategy = TaskSwitching(MODEL, TaskSwitchingParams(self_collision=False))
     kin = _state(Q0)
     reference = task_reference(kin.p + 0.01, [0.05, 0.0, 0.0], kin.R)
     result = strategy.step(
@@ -223,7 +223,9 @@ def test_far_obstacle_gives_the_nominal_lm_step() -> None:
 
 
 def test_obstacle_in_the_way_is_mirrored_inside_d_m() -> None:
-    strategy = TaskSwitching(TaskSwitchingParams(self_collision=False, k_recover=0.0))
+    strategy = TaskSwitching(
+        MODEL, TaskSwitchingParams(self_collision=False, k_recover=0.0)
+    )
     kin = _state(Q0)
     centre = kin.p + np.array([0.0, 0.0, -(0.045 + 0.05 + 0.03)])  # d = 0.03 < d_m
     scene = compute_scene(MODEL, [sphere(centre)])
@@ -247,17 +249,21 @@ def test_recovery_pushes_back_to_d_m_while_holding() -> None:
     pair = scene[scene.argmin()]
     g = pair.normal @ pair.J_p
     hold = task_reference(kin.p, np.zeros(3), kin.R)
-    paper = TaskSwitching(TaskSwitchingParams(self_collision=False, k_recover=0.0))
+    paper = TaskSwitching(
+        MODEL, TaskSwitchingParams(self_collision=False, k_recover=0.0)
+    )
     result = paper.step(kin, hold, scene, DT)
     assert g @ result.qd == pytest.approx(0.0, abs=1e-12)
-    ours = TaskSwitching(TaskSwitchingParams(self_collision=False, k_recover=4.0))
+    ours = TaskSwitching(
+        MODEL, TaskSwitchingParams(self_collision=False, k_recover=4.0)
+    )
     result = ours.step(kin, hold, scene, DT)
     assert result.a_v == 1.0
     assert g @ result.qd == pytest.approx(4.0 * (0.05 - pair.d), rel=1e-9)
 
 
 def test_between_d_m_and_d_cut_the_gain_is_d_m_over_d_to_the_n() -> None:
-    strategy = TaskSwitching(TaskSwitchingParams(self_collision=False))
+    strategy = TaskSwitching(MODEL, TaskSwitchingParams(self_collision=False))
     kin = _state(Q0)
     centre = kin.p + np.array([0.0, 0.0, -(0.045 + 0.05 + 0.1)])  # d = 0.1
     scene = compute_scene(MODEL, [sphere(centre)])
@@ -280,7 +286,7 @@ def test_the_rate_limit_caps_delta_d_in_the_first_term() -> None:
     centre = kin.p + np.array([0.0, 0.0, -(0.045 + 0.05 + 0.03)])
     scene = compute_scene(MODEL, [sphere(centre, velocity=[0.0, 0.0, 0.5])])
     reference = task_reference(kin.p, np.zeros(3), kin.R)
-    result = TaskSwitching(params).step(kin, reference, scene, DT)
+    result = TaskSwitching(MODEL, params).step(kin, reference, scene, DT)
     pair = scene[scene.argmin()]
     g = pair.normal @ pair.J_p
     d_dot = float(g @ result.qd_nominal) - float(pair.normal @ pair.obstacle_velocity)
@@ -292,7 +298,7 @@ def test_the_rate_limit_caps_delta_d_in_the_first_term() -> None:
 
 
 def test_the_closest_approaching_pair_acts_not_a_closer_receding_one() -> None:
-    strategy = TaskSwitching(TaskSwitchingParams(self_collision=False))
+    strategy = TaskSwitching(MODEL, TaskSwitchingParams(self_collision=False))
     kin = _state(Q0)
     below = kin.p + np.array([0.0, 0.0, -(0.045 + 0.05 + 0.02)])  # d = 0.02, receding
     ahead = kin.p + np.array([0.0, 0.045 + 0.05 + 0.06, 0.0])  # d = 0.06
@@ -313,7 +319,9 @@ def test_the_closest_approaching_pair_acts_not_a_closer_receding_one() -> None:
 def test_modes_ii_and_iii_leave_the_orientation_rates_nominal(
     mode: Mode, rows: slice
 ) -> None:
-    strategy = TaskSwitching(TaskSwitchingParams(mode=mode, self_collision=False))
+    strategy = TaskSwitching(
+        MODEL, TaskSwitchingParams(mode=mode, self_collision=False)
+    )
     kin = _state(Q0 + 0.05)
     centre = kin.p + np.array([0.02, 0.0, -(0.045 + 0.05 + 0.03)])
     scene = compute_scene(MODEL, [sphere(centre)])
@@ -325,7 +333,7 @@ def test_modes_ii_and_iii_leave_the_orientation_rates_nominal(
     )
     assert not np.allclose(result.qd, result.qd_nominal)
     # Mode I may change them.
-    free = TaskSwitching(TaskSwitchingParams(self_collision=False))
+    free = TaskSwitching(MODEL, TaskSwitchingParams(self_collision=False))
     result_i = free.step(kin, _approach(kin, centre, 0.1), scene, DT)
     assert not np.allclose(
         kin.J[3:] @ result_i.qd, kin.J[3:] @ result_i.qd_nominal, atol=1e-6
@@ -356,11 +364,11 @@ def test_self_pairs_switch_the_task_like_obstacles() -> None:
     x_dot = kin.J @ (-0.5 * g / np.linalg.norm(g))
     reference = TaskReference(kin.p, kin.R, x_dot[:3], x_dot[3:])
     with_self = compute_scene(MODEL, [], sc)
-    on = TaskSwitching().step(kin, reference, with_self, DT)
-    off = TaskSwitching(TaskSwitchingParams(self_collision=False)).step(
+    on = TaskSwitching(MODEL).step(kin, reference, with_self, DT)
+    off = TaskSwitching(MODEL, TaskSwitchingParams(self_collision=False)).step(
         kin, reference, with_self, DT
     )
-    bare = TaskSwitching().step(kin, reference, compute_scene(MODEL, []), DT)
+    bare = TaskSwitching(MODEL).step(kin, reference, compute_scene(MODEL, []), DT)
     np.testing.assert_array_equal(bare.qd, off.qd)  # no set in the scene: none
     assert g @ off.qd < 0.0  # without self collision the pair closes
     assert on.critical_obstacle == self_obstacle_id(int(scene.b[i]))
@@ -373,7 +381,7 @@ def test_self_pairs_switch_the_task_like_obstacles() -> None:
 def test_the_step_selects_one_self_pair_set_and_delivers_it() -> None:
     model = RobotModel.from_description(UR5E)
     model.update(Q0)
-    step = ControlStep(model, TaskSwitching())
+    step = ControlStep(model, TaskSwitching(model))
     step.prepare()
     own = step.self_collision
     assert own.model is model and len(own.a) > 0
@@ -394,7 +402,7 @@ def test_static_sphere_on_the_path_is_passed_at_a_standoff() -> None:
     start, goal = kin.p.copy(), kin.p + np.array([0.0, 0.4, 0.0])
     obstacle = (sphere(kin.p + np.array([0.0, 0.2, -0.02])),)
     result = simulate(
-        TaskSwitching(),
+        TaskSwitching(model),
         model,
         Q0,
         straight_line(start, goal, kin.R, 3.0),
