@@ -174,7 +174,10 @@ class _Run:
         """The speed caps in force (:func:`controller.config.speed_caps`)."""
         self.qd_max = _capped(self.description.qd_max, self.caps["joint_speed_cap"])
         """Joint speed limits the layer and the guard hold [rad/s]."""
-        self.qdd_max = _capped(self.description.qdd_max, self.caps["joint_accel_cap"])
+        self.qdd_max = _capped(
+            _capped(self.description.qdd_max, self.caps["joint_accel_cap"]),
+            config.command_acceleration,
+        )
         """Joint acceleration limits the layer and the guard hold [rad/s^2]."""
         self.policy = self._new_policy(self.model)
         self.step = self.policy.step
@@ -856,15 +859,16 @@ class _Run:
 
     def _send(self, seq: int, qd: Any, mode: cc.CommandMode) -> bool:
         """Send one command; False (and the error kept) if the link is gone."""
+        # speedj's leading axis at the fastest joint's limit: a change the
+        # guard let through (each joint within its own limit times the
+        # period) is reached within one period, since speedj lowers the
+        # acceleration per joint to its limit and no joint needs more. The
+        # robot refuses more than its fastest joint's limit.
         accel = (
-            self.config.command_acceleration
+            self._accel_max
             if mode is cc.CommandMode.SPEEDJ
-            else self.config.stop_deceleration
+            else min(self.config.stop_deceleration, self._accel_max)
         )
-        # The robot refuses an acceleration above its fastest joint's limit
-        # (the iiwa7's is 13.76 rad/s^2, below the default 20); speedj lowers
-        # it per joint anyway, so asking for more would only be rejected.
-        accel = min(accel, self._accel_max)
         try:
             self.link.send_command(seq, qd, accel, mode)
         except RobotLinkError as exc:
@@ -1009,6 +1013,7 @@ class _Run:
             "safety_infeasible_cycles": None
             if layer is None
             else layer.infeasible_cycles,
+            "speed_cap_law": None if layer is None else layer.speed_cap_law(),
             "blocked_s": policy.blocked.blocked_s,
             "blocked_episodes": policy.blocked.episodes,
             "stalled_s": policy.arrival.stalled_s,

@@ -104,7 +104,12 @@ class ControllerConfig:
             instead of the embedded peer settings; ``feed_connect``, when
             given, replaces its connect endpoints. None = embedded settings.
         stale_after_s: Obstacle data older than this is stale: slow to rest [s].
-        command_acceleration: speedj acceleration of the leading axis [rad/s^2].
+        command_acceleration: speedj acceleration of the leading axis
+            [rad/s^2]. None (the default): the fastest joint's acceleration
+            limit in force, with which speedj reaches every command the guard
+            lets through within one period, so the arm does what the safety
+            layer planned. A value also lowers each joint's limit to it, for
+            the layer and the guard alike (they and the arm agree).
         stop_deceleration: Deceleration when stopping or stale [rad/s^2].
         settle_s: After the task ends, keep controlling this long [s].
         out_dir: Where the per-cycle log and summary go; None = nowhere.
@@ -212,7 +217,7 @@ class ControllerConfig:
     cell: str = "default"
     zenoh_config: str | None = None
     stale_after_s: float = 0.1
-    command_acceleration: float = 20.0
+    command_acceleration: float | None = None
     stop_deceleration: float = 4.0
     settle_s: float = 1.0
     out_dir: str | None = None
@@ -303,9 +308,10 @@ class ControllerConfig:
         positive = {
             "frequency_hz": self.frequency_hz,
             "stale_after_s": self.stale_after_s,
-            "command_acceleration": self.command_acceleration,
             "stop_deceleration": self.stop_deceleration,
         }
+        if self.command_acceleration is not None:
+            positive["command_acceleration"] = self.command_acceleration
         for key, value in positive.items():
             if not value > 0:
                 raise ConfigError(f"{TABLE}.{key}", f"must be > 0, got {value}")

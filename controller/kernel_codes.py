@@ -55,6 +55,6 @@ JOINT_ROWS = (
 SCALARS = (
     "d_influence", "gain", "gain_d_safe", "joint_margin", "cap_distance",
     "active_tol", "check_tol", "cap_top", "cap_floor", "cap_slope", "d_safe",
-    "slack_weight",
+    "slack_weight", "cap_horizon_s",
 )  # fmt: skip
 """The entries of :func:`controller.kernels.layer_filter`'s ``scalars``, in order."""

@@ -816,6 +816,10 @@ def self_pairs(  # noqa: PLR0917 (compiled calls are positional)
 def _cap_and_d_min(  # noqa: PLR0917 (compiled calls are positional)
     d: np.ndarray,
     capped: np.ndarray,
+    gradient: np.ndarray,
+    drift: np.ndarray,
+    previous: np.ndarray,
+    horizon: float,
     cap_distance: float,
     cap_top: float,
     cap_floor: float,
@@ -824,15 +828,22 @@ def _cap_and_d_min(  # noqa: PLR0917 (compiled calls are positional)
 ) -> tuple[float, float]:  # pragma: no cover - compiled
     """The speed cap [rad/s] from the ``capped`` rows, and the least row distance [m].
 
-    As :meth:`controller.safety.SafetyLayer.speed_cap`, branch for branch (its
-    exact values); ``d_min`` is ``inf`` without rows.
+    The cap is :meth:`controller.safety.SafetyLayer.speed_cap`, branch for
+    branch, at :meth:`~controller.safety.SafetyLayer.cap_distance_ahead`
+    (each capping row ``horizon`` [s] ahead at the previous command's rate,
+    an opening one where it is); ``d_min`` is the rows' distance now, ``inf``
+    without rows.
     """
     d_min = math.inf
     d_capped = math.inf
+    n = previous.shape[0]
     for i in range(d.shape[0]):
         d_min = min(d_min, d[i])
         if capped[i]:
-            d_capped = min(d_capped, d[i])
+            rate = drift[i]
+            for j in range(n):
+                rate += gradient[i, j] * previous[j]
+            d_capped = min(d_capped, d[i] + horizon * min(rate, 0.0))
     if d_capped >= cap_distance:
         cap = cap_top
     elif d_capped <= d_safe:
@@ -1257,7 +1268,7 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
         joints: The per-joint constants, rows in the order of
             :data:`controller.kernel_codes.JOINT_ROWS`, (10, n).
         scalars: The layer's constants in the order of
-            :data:`controller.kernel_codes.SCALARS`, (12,).
+            :data:`controller.kernel_codes.SCALARS`, (13,).
         out: Output: the command [rad/s], (n,).
 
     Returns:
@@ -1274,9 +1285,11 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
     joint_margin, cap_distance, active_tol = scalars[3], scalars[4], scalars[5]
     check_tol, cap_top, cap_floor = scalars[6], scalars[7], scalars[8]
     cap_slope, d_safe, slack_weight = scalars[9], scalars[10], scalars[11]
+    horizon = scalars[12]
     cap, d_min = _cap_and_d_min(
-        d, capped, cap_distance, cap_top, cap_floor, cap_slope, d_safe
-    )
+        d, capped, gradient, drift, previous, horizon, cap_distance, cap_top, cap_floor,
+        cap_slope, d_safe,
+    )  # fmt: skip
     # The guard's exact tests ("not <=" so that a NaN fails).
     within = True
     for j in range(n):

@@ -166,6 +166,7 @@ from controller.self_collision import SelfCollision, SelfDistanceScene
 from protocol.process.config import ConfigError
 
 __all__ = [
+    "CAP_LOOKAHEAD_PERIODS",
     "TABLE",
     "PairRows",
     "SafetyLayer",
@@ -180,6 +181,10 @@ TABLE: Final = "controller.safety"
 """Configuration table of :class:`SafetyParams` (the prefix of its errors' keys)."""
 _GUARD_MARGIN: Final = 1e-12
 """Relative shrink of the acceleration window, against the guard's rounding."""
+CAP_LOOKAHEAD_PERIODS: Final = 2
+"""Periods ahead the speed cap is evaluated (:meth:`SafetyLayer.cap_distance_ahead`):
+the one the command acts over and one more for a command that arrives after the
+robot's tick."""
 _ACTIVE_TOL: Final = 1e-9
 """A damper row within this of its bound [m/s or rad/s] counts as active."""
 _CHECK_TOL: Final = 1e-9
@@ -554,6 +559,8 @@ class SafetyLayer:
         self._unit_weights = bool(np.all(weights == 1.0))
         self._hessian = np.diag(weights)
         self._dqd: Vector = self.qdd_max * self.dt
+        self.cap_horizon_s = CAP_LOOKAHEAD_PERIODS * self.dt
+        """How far ahead the speed cap looks [s] (:meth:`cap_distance_ahead`)."""
         self._dqd_inner: Vector = self._dqd * (1.0 - _GUARD_MARGIN)
         # Braking: module docstring, "The damper's gain".
         self.d_safe = p.d_safe
@@ -623,6 +630,7 @@ class SafetyLayer:
             "cap_slope": self._cap_slope,
             "d_safe": p.d_safe,
             "slack_weight": p.slack_weight,
+            "cap_horizon_s": self.cap_horizon_s,
         }
         self._scalars: Vector = np.array([scalars[k] for k in kernel_codes.SCALARS])
         self.cycles = 0
@@ -639,7 +647,8 @@ class SafetyLayer:
         """The joint speed cap [rad/s] at robot-obstacle distance ``d`` [m].
 
         ``cap_min`` at ``d <= d_s``, linear up to ``max(qd_max)`` at
-        ``cap_distance`` and beyond (module docstring).
+        ``cap_distance`` and beyond (module docstring). :meth:`filter`
+        evaluates it one period ahead (:meth:`cap_distance_ahead`).
         """
         p = self.params
         if d >= p.cap_distance:
@@ -647,6 +656,44 @@ class SafetyLayer:
         if d <= p.d_safe:
             return self._cap_floor
         return self._cap_floor + self._cap_slope * (d - p.d_safe)
+
+    def cap_distance_ahead(self, rows: PairRows, qd_previous: npt.ArrayLike) -> float:
+        """The distance the speed cap is evaluated at [m]: two periods ahead.
+
+        ``min`` over the capping rows of ``d + h min(0, g . qd_previous +
+        drift)``, ``h`` = :attr:`cap_horizon_s`: where each pair will be
+        after ``h`` at the previous command's rate (an opening pair at its
+        distance now). The command decided now is what the arm moves at over
+        the next period, the state that reports it comes one period later,
+        and a command that reaches the robot after its tick acts one period
+        later still; capped at this distance, the joint speeds the robot
+        reports stay within the cap at the clearance it then has (the command
+        differs from the previous one by at most ``qdd_max dt``, a
+        second-order term). ``inf`` without capping rows.
+        """
+        previous = np.asarray(qd_previous, dtype=np.float64)
+        capped = rows.capped
+        if not capped.any():
+            return math.inf
+        rate = rows.gradient[capped] @ previous + rows.drift[capped]
+        return float(
+            (rows.d[capped] + self.cap_horizon_s * np.minimum(rate, 0.0)).min()
+        )
+
+    def speed_cap_law(self) -> dict[str, float]:
+        """The speed cap's parameters, as a run's summary reports them.
+
+        Returns:
+            ``d_safe`` and ``cap_distance`` [m], ``cap_min`` (the floor in
+            force) and ``cap_top`` [rad/s]: :meth:`speed_cap` in numbers.
+        """
+        p = self.params
+        return {
+            "d_safe": p.d_safe,
+            "cap_min": self._cap_floor,
+            "cap_distance": p.cap_distance,
+            "cap_top": self._cap_top,
+        }
 
     # ------------------------------------------------------------ filter
     def filter(

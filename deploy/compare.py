@@ -28,7 +28,12 @@ strategy's own belief) and the controller's per-cycle log:
 * ``peak_joint_speed``: max |q̇| measured [rad/s]; ``peak_jerk``: the 99th
   percentile of |d³q/dt³| from the measured speeds [rad/s³] (the maximum of a
   finite difference at 2 ms is one sample's noise);
-* ``compute_us`` {p50, p99}: state received → command sent in the controller.
+* ``compute_us`` {p50, p99}: state received → command sent in the controller;
+* ``cap_excess_rad_s``: the most any joint's measured speed went over the
+  safety layer's separation-dependent speed cap at the *true* clearance, over
+  the cycles within the cap's distance (negative: always under it, by that
+  much; None: never that close). The law is the run's (``speed_cap_law`` in
+  its summary), else the controller's defaults (:data:`DEFAULT_CAP_LAW`).
 """
 
 from __future__ import annotations
@@ -57,6 +62,7 @@ from deploy.cell import CellOptions, run_cell
 from deploy.launcher import RunOptions, launch
 from deploy.rundir import link_latest, stamped_dir
 from protocol.process.stats import percentile
+from protocol.world.robots import get_description
 from protocol.world.scenario_file import ScenarioError, load_cell, load_scenario
 
 __all__ = [
@@ -125,10 +131,17 @@ ROW_KEYS: Final = (
     "stalled_episodes",
     "chatter_reversals_per_s",
     "peak_joint_speed_near",
+    "cap_excess_rad_s",
     "exit_code",
     "run_dir",
 )
 
+
+DEFAULT_CAP_LAW: Final = {"d_safe": 0.02, "cap_min": 0.9, "cap_distance": 0.30}
+"""The controller's speed cap law for runs whose summary does not carry it
+(``speed_cap_law``, since 0.1.0's comparison of 2026-12-21): ``cap_min`` [rad/s]
+at ``d <= d_safe`` [m], linear up to the robot's fastest joint at
+``cap_distance`` [m] (docs/safety.md)."""
 
 NEAR_M: Final = 0.15
 """``peak_joint_speed_near`` counts cycles whose clearance is under this [m]:
@@ -198,12 +211,54 @@ def time_to_goal(
     return float(t[first])
 
 
+def cap_excess(
+    qd: np.ndarray[Any, Any],
+    clearance: np.ndarray[Any, Any],
+    law: dict[str, float],
+) -> float | None:
+    """How far the fastest joint went over the speed cap at each clearance.
+
+    Args:
+        qd: Measured joint speeds [rad/s], (T, n).
+        clearance: True robot-obstacle clearance of each cycle [m], (T,).
+        law: ``d_safe``, ``cap_min``, ``cap_distance`` and ``cap_top``.
+
+    Returns:
+        ``max_t (max_i |qd_ti| - cap(clearance_t))`` [rad/s] over the cycles
+        closer than ``cap_distance``; None if there are none.
+    """
+    d = np.nan_to_num(clearance, nan=np.inf)
+    near = d < law["cap_distance"]
+    if not near.any():
+        return None
+    ramp = np.clip(
+        (d[near] - law["d_safe"]) / (law["cap_distance"] - law["d_safe"]), 0.0, 1.0
+    )
+    cap = law["cap_min"] + (law["cap_top"] - law["cap_min"]) * ramp
+    return float((np.abs(qd[near]).max(axis=1) - cap).max())
+
+
+def _cap_law(summary: dict[str, Any], robot: str | None) -> dict[str, float] | None:
+    """The run's speed cap law, or the defaults with the robot's fastest joint."""
+    law = summary.get("speed_cap_law")
+    if isinstance(law, dict):
+        return {k: float(v) for k, v in law.items()}
+    if robot is None:
+        return None
+    try:
+        top = max(get_description(robot).qd_max)
+    except KeyError:
+        return None
+    return {**DEFAULT_CAP_LAW, "cap_top": float(top)}
+
+
 def run_metrics(
     cycles: dict[str, np.ndarray[Any, Any]],
     summary: dict[str, Any],
     *,
     task_duration_s: float,
     margin_m: float = DEFAULT_MARGIN_M,
+    robot: str | None = None,
 ) -> dict[str, Any]:
     """The comparison's metrics of one run (see the module docstring).
 
@@ -213,6 +268,7 @@ def run_metrics(
         task_duration_s: The scenario's duration: path deviation counts while
             the task runs [s].
         margin_m: Safety margin for ``intrusion_m`` [m].
+        robot: The robot's name, for the default speed cap law.
     """
     t = cycles["t"]
     clearance = summary.get("min_clearance_m")
@@ -246,6 +302,7 @@ def run_metrics(
             peak_joint_speed=None,
             peak_joint_speed_near=None,
             peak_jerk=None,
+            cap_excess_rad_s=None,
         )
         return out
     tcp, ref = cycles["tcp"], cycles["tcp_ref"]
@@ -264,6 +321,12 @@ def run_metrics(
     near_by = cycles.get("clearance", cycles.get("d_min", np.full(t.size, np.inf)))
     near = np.nan_to_num(near_by, nan=np.inf) < NEAR_M
     out["peak_joint_speed_near"] = float(np.abs(qd[near]).max()) if near.any() else None
+    law = _cap_law(summary, robot)
+    out["cap_excess_rad_s"] = (
+        None
+        if law is None or "clearance" not in cycles
+        else cap_excess(qd, cycles["clearance"], law)
+    )
     dt = np.diff(t)
     ok = dt > 0
     if ok.sum() >= 3:  # noqa: PLR2004 (three samples for a second difference)
@@ -307,7 +370,11 @@ def cell_metrics(
         cycles = _load_cycles(run_dir / name / "cycles.npz")
         per_arm.append(
             run_metrics(
-                cycles, arm_summary, task_duration_s=duration, margin_m=margin_m
+                cycles,
+                arm_summary,
+                task_duration_s=duration,
+                margin_m=margin_m,
+                robot=_arm_robot(run_dir / name),
             )
         )
     if not per_arm:
@@ -349,7 +416,17 @@ def cell_metrics(
         "peak_joint_speed_near": _worst(
             [m["peak_joint_speed_near"] for m in per_arm], max
         ),
+        "cap_excess_rad_s": _worst([m["cap_excess_rad_s"] for m in per_arm], max),
     }
+
+
+def _arm_robot(arm_dir: Path) -> str | None:
+    """The robot one arm of a cell ran (its controller summary's scenario file)."""
+    try:
+        summary = json.loads((arm_dir / "controller_summary.json").read_text("utf-8"))
+        return load_scenario(summary["config"]["controller"]["scenario"]).robot
+    except (OSError, ValueError, KeyError, TypeError, ScenarioError):
+        return None
 
 
 def _row(
@@ -380,7 +457,13 @@ def _row(
     else:
         cycles = _load_cycles(run_dir / "cycles.npz")
         row.update(
-            run_metrics(cycles, summary, task_duration_s=duration, margin_m=margin_m)
+            run_metrics(
+                cycles,
+                summary,
+                task_duration_s=duration,
+                margin_m=margin_m,
+                robot=robot,
+            )
         )
     return {k: row.get(k) for k in ROW_KEYS}
 
@@ -401,14 +484,17 @@ def _overview(rows: Sequence[dict[str, Any]]) -> list[str]:
 
     ``said only at the end``: runs that missed the goal without reporting
     the task blocked or its arrival stalled while they ran (the controller's
-    last line still says so: ``task_outcome`` ``short``).
+    last line still says so: ``task_outcome`` ``short``). ``q̇ over the speed
+    cap``: the worst ``cap_excess_rad_s`` (negative: every run stayed under
+    the cap by at least that much).
     """
     lines = [
         "| strategy | safety layer | runs | runs with contact | contacts "
         "| goal reached | missed: blocked or stalled (said while running) "
         "| missed: said only at the end "
-        "| min clearance mm | peak q̇ near obstacle rad/s |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| min clearance mm | peak q̇ near obstacle rad/s "
+        "| q̇ over the speed cap rad/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = dict.fromkeys((r["strategy"], bool(r.get("safety", True))) for r in rows)
     for strategy, safety in keys:
@@ -424,11 +510,12 @@ def _overview(rows: Sequence[dict[str, Any]]) -> list[str]:
         silent = sum(not r["goal_reached"] and not _reported(r) for r in block)
         clearance = _worst([r["min_clearance_m"] for r in block], min)
         near = _worst([r.get("peak_joint_speed_near") for r in block], max)
+        over = _worst([r.get("cap_excess_rad_s") for r in block], max)
         lines.append(
             f"| {strategy} | {'on' if safety else 'off'} | {len(block)} "
             f"| {sum(c > 0 for c in contacts)} | {sum(contacts)} "
             f"| {goals}/{len(block)} | {blocked} | {silent} "
-            f"| {_fmt(clearance, 1e3)} | {_fmt(near, 1, 2)} |"
+            f"| {_fmt(clearance, 1e3)} | {_fmt(near, 1, 2)} | {_fmt(over, 1, 3)} |"
         )
     return lines
 
@@ -638,6 +725,15 @@ def _finished_row(run_dir: Path) -> dict[str, Any] | None:
     return row if isinstance(row, dict) else None
 
 
+def _read_summary(run_dir: Path) -> dict[str, Any] | None:
+    """A finished run's merged ``summary.json``, or None."""
+    try:
+        summary = json.loads((run_dir / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return summary if isinstance(summary, dict) else None
+
+
 def run_all(
     specs: Sequence[Planned],
     out: Path,
@@ -652,8 +748,10 @@ def run_all(
     Each run's row goes to ``<run>/row.json`` and ``out/compare.json`` is
     rewritten after every run, so a comparison stopped at any point (it takes
     hours) has every finished run on disk. With ``resume`` the runs that
-    already have a row are read back instead of run again; a run directory
-    without one (a run cut short) is emptied and run again.
+    already have a row are not run again: their row is derived anew from the
+    run's own files (``summary.json``, ``cycles.npz``), so metrics added since
+    cover them too (the stored row where the summary is missing); a run
+    directory without a row (a run cut short) is emptied and run again.
 
     Args:
         specs: The plan (:func:`plan`).
@@ -670,7 +768,14 @@ def run_all(
         run_dir = out / spec.label
         kept = _finished_row(run_dir) if resume else None
         if kept is not None:
-            rows.append(kept)
+            summary = _read_summary(run_dir)
+            rows.append(
+                kept
+                if summary is None
+                else _row(
+                    spec, robot, run_dir, summary, duration=duration, margin_m=margin_m
+                )
+            )
             continue
         if run_dir.exists():
             shutil.rmtree(run_dir)

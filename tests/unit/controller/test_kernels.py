@@ -213,7 +213,7 @@ def _reference_fast_path(
     """Whether ``desired`` passes the guard's tests and every damper (numpy)."""
     p = layer.params
     cap = (
-        layer.speed_cap(float(rows.d[rows.capped].min()))
+        layer.speed_cap(layer.cap_distance_ahead(rows, previous))
         if rows.capped.any()
         else float(layer.qd_max.max())
     )

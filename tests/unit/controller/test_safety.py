@@ -78,12 +78,14 @@ def _box(layer: SafetyLayer, prev: Array, cap: float) -> tuple[Array, Array]:
     return lo, hi
 
 
-def _cap(layer: SafetyLayer, rows: PairRows) -> float:
+def _cap(layer: SafetyLayer, rows: PairRows, prev: Array) -> float:
+    """The cap at the capping rows' distance two periods ahead at ``prev``'s rate."""
     p = layer.params
     top = float(layer.qd_max.max())
     if not rows.capped.any():
         return top
-    d = float(rows.d[rows.capped].min())
+    rate = rows.gradient[rows.capped] @ prev + rows.drift[rows.capped]
+    d = float(np.min(rows.d[rows.capped] + 2 * DT * np.minimum(rate, 0.0)))
     ramp = min(max((d - p.d_safe) / (p.cap_distance - p.d_safe), 0.0), 1.0)
     return p.cap_min + (top - p.cap_min) * ramp
 
@@ -106,7 +108,7 @@ def _damper_margins(layer: SafetyLayer, q: Array, qd: Array, rows: PairRows) -> 
 
 def _in_box(layer: SafetyLayer, qd: Array, prev: Array, rows: PairRows) -> bool:
     """The speed and cap limits, and the guard's own acceleration test."""
-    v = np.minimum(layer.qd_max, _cap(layer, rows))
+    v = np.minimum(layer.qd_max, _cap(layer, rows, prev))
     step = np.abs(qd - prev) / (layer.qdd_max * DT)
     return bool(np.all(np.abs(qd) <= v) and float(np.max(step)) <= 1.0)
 
@@ -222,7 +224,7 @@ def test_every_hard_constraint_holds_and_every_damper_when_feasible(
     layer = _layer(desc)
     rows = _rows(name, q, obstacles, layer)
     result = layer.filter(q, desired, prev, rows)
-    cap = _cap(layer, rows)
+    cap = _cap(layer, rows, prev)
     assert result.speed_cap == pytest.approx(cap, abs=1e-12)
     lo, hi = _box(layer, prev, cap)
     assert np.all(result.qd >= lo - TOL)
@@ -407,20 +409,25 @@ def test_the_cap_holds_near_an_obstacle_and_is_reached_at_the_deceleration_bound
     layer = _layer(desc)
     q, obstacles = _closing(name, gap=0.06, speed=0.0)
     rows = _rows(name, q, obstacles, layer)
-    cap = _cap(layer, rows)
+    rest = np.zeros(desc.dof)
+    cap = _cap(layer, rows, rest)
     assert cap < max(desc.qd_max)
     qd_max = np.array(desc.qd_max)
     full = qd_max * np.where(np.arange(desc.dof) % 2 == 0, 1.0, -1.0)
-    # From rest: never above the cap.
-    result = layer.filter(q, full, np.zeros(desc.dof), rows)
+    # From rest: never above the cap (a static obstacle: the cap at d).
+    assert cap == pytest.approx(layer.speed_cap(float(rows.d[rows.capped].min())))
+    result = layer.filter(q, full, rest, rows)
     assert np.all(np.abs(result.qd) <= np.minimum(qd_max, cap) + 1e-12)
-    # From full speed: decelerate at the bound until under the cap.
+    # From full speed: decelerate at the bound until under the cap (the cap
+    # of each cycle: the distance two periods ahead at the previous command).
     prev = full.copy()
     a = np.array(desc.qdd_max) * DT
     guard = CommandGuard(desc.qd_max, desc.qdd_max, DT)
     guard.reset(prev)
     for _ in range(1000):
+        cap = _cap(layer, rows, prev)
         result = layer.filter(q, full, prev, rows)
+        assert result.speed_cap == pytest.approx(cap, abs=1e-12)
         over = np.abs(prev) - a > np.minimum(qd_max, cap)
         expected = prev - np.sign(prev) * a
         assert np.allclose(result.qd[over], expected[over], atol=1e-12)
@@ -531,9 +538,12 @@ def test_beyond_the_influence_distance_the_closest_pair_still_sets_the_cap() -> 
     assert layer.d_influence < scene.d_min < layer.params.cap_distance
     rows = rows_from_scene(scene, layer.d_influence)
     assert rows.d.tolist() == [scene.d_min]
-    cap = layer.speed_cap(scene.d_min)
+    previous = np.full(6, layer.speed_cap(scene.d_min) - 0.05)
+    ahead = layer.cap_distance_ahead(rows, previous)
+    assert ahead <= scene.d_min
+    cap = layer.speed_cap(ahead)
     assert cap < math.pi
-    result = layer.filter(q, np.array(UR5E.qd_max), np.full(6, cap - 0.05), rows)
+    result = layer.filter(q, np.array(UR5E.qd_max), previous, rows)
     assert result.speed_cap == pytest.approx(cap)
     assert result.active == 0  # no damper beyond d_i
     assert np.allclose(result.qd, cap, rtol=0.0, atol=1e-12)
