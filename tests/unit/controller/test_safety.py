@@ -687,3 +687,34 @@ def test_the_issue_s_elbow_case_neither_whirls_nor_touches() -> None:
     assert speed < 1.0
     alone, _, _ = _rollout("ur5e", q0, obstacles, 800, layer_on=False)
     assert alone < 0.0
+
+
+def test_the_cap_looks_two_periods_ahead_of_closing_pairs_only() -> None:
+    layer = _layer(UR5E)
+    assert layer.cap_horizon_s == 2 * DT
+    g = np.array([[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0]])
+    rows = PairRows(
+        d=np.array([0.10, 0.12]),
+        gradient=g,
+        drift=np.array([-0.5, 0.0]),  # the first pair's obstacle closes at 0.5 m/s
+        obstacle=np.array([1, 2]),
+        capsule=np.array([0, 1]),
+        capped=np.array([True, True]),
+    )
+    rest = np.zeros(6)
+    assert layer.cap_distance_ahead(rows, rest) == pytest.approx(0.10 - 0.5 * 2 * DT)
+    opening = np.array([2.0, 0, 0, 0, 0, 0])  # the arm outruns it: at d now
+    assert layer.cap_distance_ahead(rows, opening) == pytest.approx(0.10)
+    closing = np.array([0.0, -8.0, 0, 0, 0, 0])  # the second pair closes faster
+    assert layer.cap_distance_ahead(rows, closing) == pytest.approx(0.12 - 8.0 * 2 * DT)
+    uncapped = rows._replace(capped=np.array([False, False]))
+    assert layer.cap_distance_ahead(uncapped, rest) == math.inf
+    result = layer.filter(np.zeros(6), np.zeros(6), rest, rows)
+    assert result.speed_cap == pytest.approx(layer.speed_cap(0.10 - 0.5 * 2 * DT))
+    law = layer.speed_cap_law()
+    assert law == {
+        "d_safe": layer.d_safe,
+        "cap_min": layer.params.cap_min,
+        "cap_distance": layer.params.cap_distance,
+        "cap_top": math.pi,
+    }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +13,7 @@ import pytest
 
 from deploy.compare import (
     RunSpec,
+    cap_excess,
     cell_metrics,
     plan,
     run_all,
@@ -215,3 +217,60 @@ def test_run_all_counts_a_run_that_could_not_start(tmp_path: Path) -> None:
     (row,) = run_all(specs, tmp_path, run_one, status_stream=io.StringIO())
     assert row["exit_code"] is None and row["goal_reached"] is False
     assert (tmp_path / specs[0][0].label / "row.json").exists()
+
+
+LAW = {"d_safe": 0.02, "cap_min": 0.9, "cap_distance": 0.30, "cap_top": math.pi}
+
+
+def test_cap_excess_against_the_cap_at_the_true_clearance() -> None:
+    clearance = np.array([0.5, 0.30, 0.16, 0.02, 0.01])
+    cap_016 = 0.9 + (math.pi - 0.9) * 0.5  # halfway up the ramp
+    qd = np.zeros((5, 2))
+    qd[0] = [3.0, 0.0]  # beyond cap_distance: not counted
+    qd[2] = [0.1, -(cap_016 + 0.01)]  # 0.01 over, the other sign
+    qd[3] = [0.5, 0.0]  # 0.4 under the floor
+    assert cap_excess(qd, clearance, LAW) == pytest.approx(0.01)
+    qd[2] = [0.0, cap_016 - 0.2]
+    assert cap_excess(qd, clearance, LAW) == pytest.approx(-0.2)
+    assert cap_excess(qd, np.full(5, 0.4), LAW) is None  # never that close
+    assert cap_excess(qd, np.full(5, np.nan), LAW) is None  # no truth
+
+
+def test_run_metrics_take_the_runs_own_cap_law() -> None:
+    t = np.arange(10) * DT
+    cycles = {
+        "t": t,
+        "qd": np.full((10, 6), 1.0),
+        "tcp": np.zeros((10, 3)),
+        "tcp_ref": np.zeros((10, 3)),
+        "clearance": np.full(10, 0.02),
+    }
+    own = run_metrics(cycles, {"speed_cap_law": {**LAW, "cap_min": 0.5}},
+                      task_duration_s=1.0)  # fmt: skip
+    assert own["cap_excess_rad_s"] == pytest.approx(0.5)
+    default = run_metrics(cycles, {}, task_duration_s=1.0, robot="ur5e")
+    assert default["cap_excess_rad_s"] == pytest.approx(0.1)  # floor 0.9
+    assert run_metrics(cycles, {}, task_duration_s=1.0)["cap_excess_rad_s"] is None
+
+
+def test_resume_derives_a_finished_row_anew_from_its_files(tmp_path: Path) -> None:
+    specs = plan([("case2", "ur5e", 5.0)], ["a"], ["I"], (True,), 1)
+
+    def run_one(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        summary = {"controller_exit_code": 0, "goal_reached": False}
+        (run_dir / "summary.json").write_text(json.dumps(summary), "utf-8")
+        return summary
+
+    (first,) = run_all(specs, tmp_path, run_one, status_stream=io.StringIO())
+    assert first["goal_reached"] is False
+    # The files say more than the stored row (a metric the row predates).
+    run_dir = tmp_path / specs[0][0].label
+    summary = {"controller_exit_code": 0, "goal_reached": True}
+    (run_dir / "summary.json").write_text(json.dumps(summary), "utf-8")
+
+    def never(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        raise AssertionError("a finished run ran again")
+
+    (again,) = run_all(specs, tmp_path, never, resume=True, status_stream=io.StringIO())
+    assert again["goal_reached"] is True
