@@ -372,7 +372,7 @@ def test_loop_command_stall_trips_the_watchdog_and_brakes(tmp_path: Path) -> Non
     # Braking at the watchdog's deceleration (10 rad/s²), not harder, from the
     # cycle it trips (the 6th without a fresh command); before that the last
     # command's own speedj ramp is in force (it may itself be slowing, at the
-    # controller's 20 rad/s², held to the limits above).
+    # controller's acceleration, held to the limits above).
     tripped = int(np.searchsorted(t, t[last_fresh] + watchdog_s + 0.002))
     decel = qdd[max(brake_start, tripped) : rest - 1].max(axis=1)
     assert np.all(decel <= cc.DEFAULT_STOP_DECELERATION * (1 + 1e-6))
