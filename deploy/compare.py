@@ -568,11 +568,23 @@ def _grid(rows: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
-def write_markdown(rows: Sequence[dict[str, Any]], path: Path) -> None:
-    """``compare.md``: the overview, the grid, then a table per scenario."""
+def write_markdown(
+    rows: Sequence[dict[str, Any]], path: Path, planned: int | None = None
+) -> None:
+    """``compare.md``: the overview, the grid, then a table per scenario.
+
+    ``planned``: the runs the comparison asked for, when the rows are only
+    part of them (``--report-only`` on one stopped early): the page says so.
+    """
+    partial = (
+        [f"Part of a comparison: {len(rows)} of its {planned} runs.", ""]
+        if planned is not None and planned != len(rows)
+        else []
+    )
     lines = [
         "# Strategy comparison",
         "",
+        *partial,
         "## Overview",
         "",
         *_overview(rows),
@@ -741,6 +753,7 @@ def run_all(
     *,
     margin_m: float = DEFAULT_MARGIN_M,
     resume: bool = False,
+    report_only: bool = False,
     status_stream: IO[str] = sys.stdout,
 ) -> list[dict[str, Any]]:
     """Run the planned runs into ``out`` and return their rows, in plan order.
@@ -759,6 +772,8 @@ def run_all(
         run_one: Runs one spec (:func:`_launch_spec`; tests pass a fake).
         margin_m: The clearance margin of the metrics [m].
         resume: Keep the finished runs already in ``out``.
+        report_only: Only the finished runs (as ``resume``), none run: their
+            rows, for a report of a comparison stopped early.
         status_stream: Where the progress line goes.
     """
     rows: list[dict[str, Any]] = []
@@ -766,7 +781,7 @@ def run_all(
     ran_s = 0.0
     for i, (spec, robot, duration) in enumerate(specs, 1):
         run_dir = out / spec.label
-        kept = _finished_row(run_dir) if resume else None
+        kept = _finished_row(run_dir) if resume or report_only else None
         if kept is not None:
             summary = _read_summary(run_dir)
             rows.append(
@@ -776,6 +791,8 @@ def run_all(
                     spec, robot, run_dir, summary, duration=duration, margin_m=margin_m
                 )
             )
+            continue
+        if report_only:
             continue
         if run_dir.exists():
             shutil.rmtree(run_dir)
@@ -873,11 +890,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="--out DIR holds part of this comparison (one stopped early): keep "
         "its finished runs, run the rest",
     )
+    p.add_argument(
+        "--report-only",
+        action="store_true",
+        help="--out DIR holds part of this comparison: write compare.md and the "
+        "plots from its finished runs, run nothing",
+    )
     p.add_argument("--runs-root", default="runs/compare", metavar="DIR")
     p.add_argument("--log-level", default="WARNING")
     args = p.parse_args(argv)
-    if args.resume and not args.out:
-        p.error("--resume needs --out DIR, the comparison to continue")
+    if (args.resume or args.report_only) and not args.out:
+        p.error("--resume and --report-only need --out DIR, the comparison")
     if args.repeats < 1:
         p.error("--repeats must be >= 1")
     logging.basicConfig(level=args.log_level, format="%(levelname)s %(message)s")
@@ -904,11 +927,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         available.append((name, scenario.robot, scenario.duration_s))
     settings = {"on": (True,), "off": (False,), "both": (True, False)}[args.safety]
     specs = plan(available, strategies, modes, settings, args.repeats)
-    rows = run_all(specs, out, _launch_spec, margin_m=args.margin, resume=args.resume)
+    rows = run_all(
+        specs,
+        out,
+        _launch_spec,
+        margin_m=args.margin,
+        resume=args.resume,
+        report_only=args.report_only,
+    )
     if skipped:
         with open(out / "skipped.json", "w", encoding="utf-8") as fh:
             json.dump(skipped, fh, indent=2)
-    write_markdown(rows, out / "compare.md")
+    write_markdown(rows, out / "compare.md", planned=len(specs))
     if rows:
         write_plots(rows, out, args.margin)
     if args.out is None:

@@ -274,3 +274,27 @@ def test_resume_derives_a_finished_row_anew_from_its_files(tmp_path: Path) -> No
 
     (again,) = run_all(specs, tmp_path, never, resume=True, status_stream=io.StringIO())
     assert again["goal_reached"] is True
+
+
+def test_report_only_reads_the_finished_runs_and_runs_none(tmp_path: Path) -> None:
+    specs = plan([("case2", "ur5e", 5.0)], ["a", "b"], ["I"], (True,), 1)
+
+    def run_one(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        return {"controller_exit_code": 0, "goal_reached": True}
+
+    run_all(specs[:1], tmp_path, run_one, status_stream=io.StringIO())
+    (tmp_path / specs[1][0].label).mkdir()  # one cut short: left as it is
+
+    def never(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        raise AssertionError("--report-only ran a run")
+
+    rows = run_all(
+        specs, tmp_path, never, report_only=True, status_stream=io.StringIO()
+    )
+    assert [r["strategy"] for r in rows] == ["a"]
+    assert (tmp_path / specs[1][0].label).exists()
+    write_markdown(rows, tmp_path / "compare.md", planned=len(specs))
+    assert "1 of its 2 runs" in (tmp_path / "compare.md").read_text("utf-8")
+    write_markdown(rows, tmp_path / "whole.md", planned=1)
+    assert "Part of" not in (tmp_path / "whole.md").read_text("utf-8")
