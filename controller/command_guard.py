@@ -78,6 +78,7 @@ class CommandGuard:
         self._previous = np.zeros_like(self.qd_max)
         self._qd_max_list: list[float] = self.qd_max.tolist()
         self._dqd_max_list: list[float] = self.dqd_max.tolist()
+        self._dqd_max_sum = math.fsum(self._dqd_max_list)
         self._out = np.zeros_like(self.qd_max)
         self.speed_clamps = 0
         self.accel_clamps = 0
@@ -87,6 +88,14 @@ class CommandGuard:
     def previous(self) -> _F64:
         """The velocity the next command's change is measured from [rad/s]."""
         return self._previous.copy()
+
+    def speed_sum_bound(self) -> float:
+        """The most the next command's joint speeds can add up to [rad/s].
+
+        ``sum_j (|previous_j| + qdd_max_j dt)``: each changes by at most its
+        ``qdd_max dt``; in scalar arithmetic (no numpy call per cycle).
+        """
+        return sum(map(abs, self._previous.tolist())) + self._dqd_max_sum
 
     def reset(self, qd_measured: npt.ArrayLike) -> None:
         """Measure the next change from the arm's velocity [rad/s].

@@ -631,11 +631,8 @@ class CyclePolicy:
         if not len(own.a):
             return None
         # This cycle's command differs from the last by at most qdd_max dt.
-        speed = self.guard.previous
         reach = self.params.arm_reach_m
-        self._self_shrink_m = (
-            2.0 * reach * float(np.sum(np.abs(speed) + self.guard.dqd_max)) * dt
-        )
+        self._self_shrink_m = 2.0 * reach * self.guard.speed_sum_bound() * dt
         self._self_slack_m -= self._self_shrink_m
         if self._self_slack_m > 0.0:
             return None
@@ -742,7 +739,7 @@ class CyclePolicy:
         rows: PairRows | None = None
         # A non-finite command goes straight to the guard, which refuses it
         # (STOP): the layer has nothing to filter.
-        if layer is not None and np.all(np.isfinite(desired)):
+        if layer is not None and all(map(math.isfinite, desired.tolist())):
             scene = self.step.last_scene
             assert scene is not None  # compute() just set it
             d_i = layer.d_influence

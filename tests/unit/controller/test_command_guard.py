@@ -149,3 +149,12 @@ def test_the_scalar_guard_is_the_array_form_to_the_bit(
         assert verdict is not GuardVerdict.BLOCKED
         previous = want.copy()
         np.testing.assert_array_equal(guard.previous, previous)
+
+
+def test_the_speed_sum_bound_is_the_previous_speeds_and_one_change_each() -> None:
+    guard = CommandGuard([3.0, 3.0, 2.0], [40.0, 40.0, 10.0], 0.002)
+    assert guard.speed_sum_bound() == pytest.approx(0.08 + 0.08 + 0.02)
+    guard.reset([1.0, -2.0, 0.5])
+    assert guard.speed_sum_bound() == pytest.approx(3.5 + 0.18)
+    guard([1.02, -2.0, 0.5])
+    assert guard.speed_sum_bound() == pytest.approx(3.52 + 0.18)
