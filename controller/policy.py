@@ -608,7 +608,7 @@ class CyclePolicy:
         return float(scene.obstacle_speed[j])
 
     def prepare(self) -> None:
-        """The step's one-off set-up now (self pairs, strategy), not in a cycle."""
+        """The step's one-off set-up (the self pairs) now, not in a cycle."""
         self.step.prepare()
 
     def reset(self, qd_measured: npt.ArrayLike) -> None:
