@@ -66,6 +66,7 @@ from controller.config import (
     DEFAULT_FEED_CONNECT,
     TABLE,
     ControllerConfig,
+    command_limits,
     effective_config,
     speed_caps,
 )
@@ -134,11 +135,6 @@ NO_OBSTACLE_CLEARANCE: Final = 1e8
 """Clearance register values above this mean "no obstacle" (the emulator writes 1e9)."""
 
 
-def _capped(limits: Sequence[float], cap: float | None) -> tuple[float, ...]:
-    """Each limit, or ``cap`` where that is lower (None: the limits)."""
-    return tuple(limits if cap is None else (min(x, cap) for x in limits))
-
-
 def _orientation_error(r: np.ndarray[Any, Any], r_d: np.ndarray[Any, Any]) -> float:
     """Angle of ``r_d^T r`` [rad]."""
     cos = (float(np.trace(r_d.T @ r)) - 1.0) / 2.0
@@ -172,18 +168,19 @@ class _Run:
         self.arm_link = ArmLink.from_config(config, self.description)
         self.caps = speed_caps(config)
         """The speed caps in force (:func:`controller.config.speed_caps`)."""
-        self.qd_max = _capped(self.description.qd_max, self.caps["joint_speed_cap"])
-        """Joint speed limits the layer and the guard hold [rad/s]."""
-        self.qdd_max = _capped(
-            _capped(self.description.qdd_max, self.caps["joint_accel_cap"]),
-            config.command_acceleration,
+        limits = command_limits(
+            config, self.description.qd_max, self.description.qdd_max
         )
+        self.qd_max = limits.qd_max
+        """Joint speed limits the layer and the guard hold [rad/s]."""
+        self.qdd_max = limits.qdd_max
         """Joint acceleration limits the layer and the guard hold [rad/s^2]."""
+        self._speedj_a = limits.speedj_acceleration
+        """The acceleration of every speedj [rad/s^2] (:func:`command_limits`)."""
         self.policy = self._new_policy(self.model)
         self.step = self.policy.step
         self.guard = self.policy.guard
         self.safety = self.policy.safety
-        self._accel_max = max(self.qdd_max)
         capacity = int((self.duration_s + 5.0) * config.frequency_hz * 1.1) + 100
         self.log = CycleLog(capacity, self.description.dof)
         self.recorder: Recorder | None = None
@@ -860,14 +857,12 @@ class _Run:
     def _send(self, seq: int, qd: Any, mode: cc.CommandMode) -> bool:
         """Send one command; False (and the error kept) if the link is gone."""
         # speedj's leading axis at the fastest joint's limit: a change the
-        # guard let through (each joint within its own limit times the
-        # period) is reached within one period, since speedj lowers the
-        # acceleration per joint to its limit and no joint needs more. The
-        # robot refuses more than its fastest joint's limit.
+        # guard let through is reached within one period (command_limits).
+        # The robot refuses more than its fastest joint's limit.
         accel = (
-            self._accel_max
+            self._speedj_a
             if mode is cc.CommandMode.SPEEDJ
-            else min(self.config.stop_deceleration, self._accel_max)
+            else min(self.config.stop_deceleration, self._speedj_a)
         )
         try:
             self.link.send_command(seq, qd, accel, mode)

@@ -23,7 +23,7 @@ import ipaddress
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Final
+from typing import Any, Final, NamedTuple
 
 from controller.bringup import ROBOT_KINDS
 from controller.strategies import (
@@ -53,7 +53,9 @@ __all__ = [
     "MODES",
     "REAL_ARM_CAPS",
     "TABLE",
+    "CommandLimits",
     "ControllerConfig",
+    "command_limits",
     "effective_config",
     "load_config",
     "speed_caps",
@@ -477,6 +479,48 @@ def speed_caps(config: ControllerConfig) -> dict[str, float | None]:
             value = real if config.robot_kind == "real" else None
         caps[key] = value if value else None  # 0: no cap
     return caps
+
+
+class CommandLimits(NamedTuple):
+    """The limits the safety layer, the guard and the arm's speedj share.
+
+    Attributes:
+        qd_max: Joint speed limits [rad/s]: the robot's, under
+            ``joint_speed_cap``.
+        qdd_max: Joint acceleration limits [rad/s^2]: the robot's, under
+            ``joint_accel_cap`` and ``command_acceleration``.
+        speedj_acceleration: The ``a`` of every speedj [rad/s^2]: the fastest
+            joint's ``qdd_max``. speedj ramps the leading axis at ``a`` and
+            lowers it to each joint's limit, so every change within
+            ``qdd_max dt`` is reached within one period, as the layer plans.
+    """
+
+    qd_max: tuple[float, ...]
+    qdd_max: tuple[float, ...]
+    speedj_acceleration: float
+
+
+def command_limits(
+    config: ControllerConfig, qd_max: Sequence[float], qdd_max: Sequence[float]
+) -> CommandLimits:
+    """The limits in force for the robot's ``qd_max`` and ``qdd_max``.
+
+    Args:
+        config: The controller configuration (caps, ``command_acceleration``).
+        qd_max: The robot description's joint speed limits [rad/s].
+        qdd_max: Its joint acceleration limits [rad/s^2].
+    """
+    caps = speed_caps(config)
+    speed = _capped(qd_max, caps["joint_speed_cap"])
+    accel = _capped(
+        _capped(qdd_max, caps["joint_accel_cap"]), config.command_acceleration
+    )
+    return CommandLimits(speed, accel, max(accel))
+
+
+def _capped(limits: Sequence[float], cap: float | None) -> tuple[float, ...]:
+    """Each limit, or ``cap`` where that is lower (None: the limits)."""
+    return tuple(float(x) if cap is None else min(float(x), cap) for x in limits)
 
 
 def effective_config(config: ControllerConfig) -> dict[str, Any]:

@@ -16,8 +16,15 @@ from controller.bringup import (
     identify,
     start_pose_error,
 )
-from controller.config import REAL_ARM_CAPS, ControllerConfig, speed_caps
+from controller.config import (
+    REAL_ARM_CAPS,
+    ControllerConfig,
+    command_limits,
+    speed_caps,
+)
 from controller.policy import tcp_capped
+from protocol.process.config import ConfigError
+from protocol.world.robots import IIWA7, UR5E
 
 
 class FakeDashboard:
@@ -187,3 +194,23 @@ def test_the_tcp_cap_scales_the_whole_command() -> None:
     assert tcp_capped(qd, jacobian, 1.0) is qd
     nan = np.array([math.nan, 0.0, 0.0])
     assert tcp_capped(nan, jacobian, 0.25) is nan  # the guard refuses it
+
+
+def test_speedj_accelerates_at_the_fastest_joint_limit_the_layer_uses() -> None:
+    ur5e = command_limits(ControllerConfig(), UR5E.qd_max, UR5E.qdd_max)
+    assert ur5e.qdd_max == UR5E.qdd_max and ur5e.speedj_acceleration == 40.0
+    iiwa = command_limits(ControllerConfig(), IIWA7.qd_max, IIWA7.qdd_max)
+    assert iiwa.qdd_max == IIWA7.qdd_max
+    assert iiwa.speedj_acceleration == max(IIWA7.qdd_max) == 13.76
+    # A command acceleration lowers every joint's limit to it: layer, guard
+    # and speedj agree (the iiwa's slower joints keep their own).
+    slow = command_limits(ControllerConfig(command_acceleration=10.0), IIWA7.qd_max,
+                          IIWA7.qdd_max)  # fmt: skip
+    assert slow.qdd_max == tuple(min(a, 10.0) for a in IIWA7.qdd_max)
+    assert slow.speedj_acceleration == 10.0
+    real = command_limits(ControllerConfig(robot_kind="real"), UR5E.qd_max,
+                          UR5E.qdd_max)  # fmt: skip
+    assert real.qd_max == (1.0,) * 6 and real.qdd_max == (4.0,) * 6
+    assert real.speedj_acceleration == 4.0
+    with pytest.raises(ConfigError, match="command_acceleration"):
+        ControllerConfig(command_acceleration=0.0)
