@@ -138,10 +138,10 @@ ROW_KEYS: Final = (
 
 
 DEFAULT_CAP_LAW: Final = {"d_safe": 0.02, "cap_min": 0.9, "cap_distance": 0.30}
-"""The controller's speed cap law for runs whose summary does not carry it
-(``speed_cap_law``, since 0.1.0's comparison of 2026-12-21): ``cap_min`` [rad/s]
-at ``d <= d_safe`` [m], linear up to the robot's fastest joint at
-``cap_distance`` [m] (docs/safety.md)."""
+"""The controller's default speed cap law, for runs whose summary does not carry
+``speed_cap_law`` (runs from before 2026-12-21): ``cap_min`` [rad/s] at ``d <=
+d_safe`` [m], linear up to the robot's fastest joint at ``cap_distance`` [m]
+(docs/safety.md)."""
 
 NEAR_M: Final = 0.15
 """``peak_joint_speed_near`` counts cycles whose clearance is under this [m]:
