@@ -648,7 +648,7 @@ class SafetyLayer:
 
         ``cap_min`` at ``d <= d_s``, linear up to ``max(qd_max)`` at
         ``cap_distance`` and beyond (module docstring). :meth:`filter`
-        evaluates it one period ahead (:meth:`cap_distance_ahead`).
+        evaluates it two periods ahead (:meth:`cap_distance_ahead`).
         """
         p = self.params
         if d >= p.cap_distance:
