@@ -9,7 +9,8 @@ Running the loop:
     ``swerve run``), on :mod:`deploy.launcher`, which starts emulator, feed and
     controller and merges their summaries; :mod:`deploy.cell`: several arms in
     one cell; :mod:`deploy.plots`: the run's figures; :mod:`deploy.rundir`:
-    run directories and ``latest``.
+    run directories and ``latest``; :mod:`deploy.ports`: the ports a launcher
+    hands out (below the kernel's ephemeral range).
 
 Experiments:
     :mod:`deploy.compare` (every strategy on the comparison set),

@@ -52,7 +52,6 @@ from typing import IO, Any, Final
 
 from deploy.launcher import (
     _ADDRESS,
-    _free_port,
     _Process,
     _start,
     _stop,
@@ -62,6 +61,7 @@ from deploy.launcher import (
     start_view,
     write_endpoints,
 )
+from deploy.ports import spare_port
 from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.process.start_gate import FROM_STDIN
 from protocol.world.cell import Cell
@@ -148,13 +148,13 @@ def run_cell(
     run_dir = Path(options.out) if options.out else stamped_dir(options.runs_root)
     run_dir.mkdir(parents=True, exist_ok=True)
     host = options.host
-    feed_endpoint = f"tcp/{host}:{_free_port(host)}"
-    arm_endpoints = {a.name: f"tcp/{host}:{_free_port(host)}" for a in cell.arms}
-    truth_endpoints = {a.name: f"tcp/{host}:{_free_port(host)}" for a in cell.arms}
+    feed_endpoint = f"tcp/{host}:{spare_port(host)}"
+    arm_endpoints = {a.name: f"tcp/{host}:{spare_port(host)}" for a in cell.arms}
+    truth_endpoints = {a.name: f"tcp/{host}:{spare_port(host)}" for a in cell.arms}
     # Each controller's session listens here too (its debug stream), and the
     # emulators' truth sessions publish the true capsules: a view connects to
     # all of them (``swerve view --run`` reads endpoints.json).
-    debug_endpoints = {a.name: f"tcp/{host}:{_free_port(host)}" for a in cell.arms}
+    debug_endpoints = {a.name: f"tcp/{host}:{spare_port(host)}" for a in cell.arms}
     write_endpoints(
         run_dir,
         feed=feed_endpoint,

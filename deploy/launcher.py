@@ -27,7 +27,6 @@ import logging
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -40,6 +39,7 @@ from typing import IO, Any, Final
 import numpy as np
 
 from deploy.plots import plot_run
+from deploy.ports import spare_port
 from deploy.rundir import link_latest, read_json, stamped_dir
 from protocol.process.start_gate import FROM_STDIN
 from protocol.world.scenario_file import load_scenario
@@ -170,13 +170,6 @@ class RunProcesses(dict[str, "subprocess.Popen[str]"]):
         old.name = f"{name}.{suffix - 1}"
         self[name] = new.proc
         return new.proc
-
-
-def _free_port(host: str) -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 def _start(
@@ -427,10 +420,10 @@ def launch(
     run_dir = _run_dir(options, scenario.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     host = options.host
-    feed_endpoint = f"tcp/{host}:{_free_port(host)}"
+    feed_endpoint = f"tcp/{host}:{spare_port(host)}"
     # The controller's session listens here too, so a view can attach to any
     # run (``swerve view`` reads endpoints.json); nothing is sent without one.
-    debug_endpoint = f"tcp/{host}:{_free_port(host)}"
+    debug_endpoint = f"tcp/{host}:{spare_port(host)}"
     write_endpoints(run_dir, feed=feed_endpoint, debug=[debug_endpoint])
     status = _StatusLine(status_stream)
     scenario_arg = scenario.source_path or options.scenario
@@ -478,7 +471,7 @@ def launch(
         _wait_ready(feed)
         robot_port = ports["udp" if options.transport == "udp" else "rtde"]
         if options.proxy_args is not None:
-            proxy_port = _free_port(host)
+            proxy_port = spare_port(host)
             proxy = _start(
                 "proxy",
                 [
@@ -640,7 +633,7 @@ def start_view(
             "--host",
             host,
             "--port",
-            str(port if port else _free_port(host)),
+            str(port if port else spare_port(host)),
             "--summary",
             str(run_dir / "view_summary.json"),
         ],

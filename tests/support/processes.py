@@ -7,7 +7,6 @@ import json
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -16,6 +15,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+from deploy.ports import spare_port
 
 __all__ = ["EmulatorProcess", "free_port", "next_loopback_host"]
 
@@ -26,11 +27,8 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def free_port() -> int:
-    """A loopback TCP port nobody listens on (bind to 0, read it, close)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-    return port
+    """A loopback TCP port nobody listens on, safe from other ``bind(0)`` calls."""
+    return spare_port("127.0.0.1")
 
 
 def next_loopback_host() -> str:
