@@ -134,6 +134,7 @@ ROW_KEYS: Final = (
     "cap_excess_rad_s",
     "exit_code",
     "run_dir",
+    "commit",
 )
 
 
@@ -681,6 +682,8 @@ def write_plots(
 
 
 ROW_FILE: Final = "row.json"
+_REPO: Final = Path(__file__).resolve().parents[1]
+_EXPORT_DIGITS: Final = 6
 """Each finished run's row, in its run directory: what ``--resume`` keeps."""
 
 Planned = tuple[RunSpec, str, float]
@@ -746,6 +749,93 @@ def _read_summary(run_dir: Path) -> dict[str, Any] | None:
     return summary if isinstance(summary, dict) else None
 
 
+def code_revision(repo: Path = _REPO) -> str | None:
+    """The git commit the code runs from: 12 hex digits.
+
+    ``+dirty`` follows with local changes to tracked files; None outside a git
+    checkout (a row then does not say which code ran it).
+    """
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return f"{head}+dirty" if dirty else head
+
+
+def _rounded(value: Any, digits: int = _EXPORT_DIGITS) -> Any:
+    """``value`` with every float to ``digits`` significant digits (nested)."""
+    if isinstance(value, float):
+        return float(f"{value:.{digits}g}") if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _rounded(v, digits) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v, digits) for v in value]
+    return value
+
+
+def export_rows(rows: Sequence[dict[str, Any]], path: Path) -> None:
+    """Write ``rows`` as JSON lines, one run a line, for :func:`read_rows`.
+
+    Floats keep :data:`_EXPORT_DIGITS` significant digits and ``run_dir`` (a
+    path on the machine that ran it) is left out: a compact record of a
+    comparison that a later one goes on from (``--seed``), or that a table in
+    the docs is checked against.
+    """
+    with open(path, "w", encoding="utf-8") as fh:
+        for row in rows:
+            kept = {k: v for k, v in row.items() if k != "run_dir"}
+            fh.write(json.dumps(_rounded(kept), separators=(",", ":")) + "\n")
+
+
+def read_rows(path: Path) -> dict[str, dict[str, Any]]:
+    """Rows of an earlier comparison by run label: ``compare.json`` or JSON lines.
+
+    Raises:
+        ValueError: The file holds something else (the line or entry said).
+    """
+    text = path.read_text(encoding="utf-8")
+    stripped = text.lstrip()
+    if stripped.startswith("["):
+        entries = json.loads(text)
+    else:
+        entries = []
+        for n, line in enumerate(text.splitlines(), 1):
+            if line.strip():
+                try:
+                    entries.append(json.loads(line))
+                except ValueError as exc:
+                    raise ValueError(f"{path}:{n}: not JSON: {exc}") from None
+    rows: dict[str, dict[str, Any]] = {}
+    for n, row in enumerate(entries, 1):
+        try:
+            spec = RunSpec(
+                str(row["scenario"]),
+                str(row["strategy"]),
+                str(row["mode"]),
+                bool(row.get("safety", True)),
+                int(row.get("rep", 1)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(
+                f"{path}: row {n} is not a comparison row: {exc}"
+            ) from None
+        rows[spec.label] = row
+    return rows
+
+
 def run_all(
     specs: Sequence[Planned],
     out: Path,
@@ -754,6 +844,8 @@ def run_all(
     margin_m: float = DEFAULT_MARGIN_M,
     resume: bool = False,
     report_only: bool = False,
+    commit: str | None = None,
+    seeded: dict[str, dict[str, Any]] | None = None,
     status_stream: IO[str] = sys.stdout,
 ) -> list[dict[str, Any]]:
     """Run the planned runs into ``out`` and return their rows, in plan order.
@@ -774,6 +866,11 @@ def run_all(
         resume: Keep the finished runs already in ``out``.
         report_only: Only the finished runs (as ``resume``), none run: their
             rows, for a report of a comparison stopped early.
+        commit: The code the runs run (:func:`code_revision`), kept in each
+            new row as ``commit``; a comparison resumed on other code says so.
+        seeded: Rows of runs made elsewhere, by label (:func:`read_rows`): a
+            planned run with one is not run (unless ``out`` holds it), its
+            row is taken as it is.
         status_stream: Where the progress line goes.
     """
     rows: list[dict[str, Any]] = []
@@ -784,13 +881,22 @@ def run_all(
         kept = _finished_row(run_dir) if resume or report_only else None
         if kept is not None:
             summary = _read_summary(run_dir)
-            rows.append(
-                kept
-                if summary is None
-                else _row(
-                    spec, robot, run_dir, summary, duration=duration, margin_m=margin_m
-                )
-            )
+            if summary is not None:
+                kept = {
+                    **_row(
+                        spec,
+                        robot,
+                        run_dir,
+                        summary,
+                        duration=duration,
+                        margin_m=margin_m,
+                    ),
+                    "commit": kept.get("commit"),  # the code that ran it
+                }
+            rows.append(kept)
+            continue
+        if seeded is not None and spec.label in seeded:
+            rows.append(seeded[spec.label])
             continue
         if report_only:
             continue
@@ -802,6 +908,7 @@ def run_all(
         except (RuntimeError, OSError) as exc:
             summary = {"controller_exit_code": None, "error": str(exc)}
         row = _row(spec, robot, run_dir, summary, duration=duration, margin_m=margin_m)
+        row["commit"] = commit
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_json(run_dir / ROW_FILE, row)
         rows.append(row)
@@ -896,6 +1003,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="--out DIR holds part of this comparison: write compare.md and the "
         "plots from its finished runs, run nothing",
     )
+    p.add_argument(
+        "--seed",
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="rows of runs made before, elsewhere (a compare.json or an "
+        "--export file; repeatable): those runs are not run again",
+    )
+    p.add_argument(
+        "--export",
+        metavar="FILE",
+        help="also write the rows as JSON lines (compact, no machine paths)",
+    )
     p.add_argument("--runs-root", default="runs/compare", metavar="DIR")
     p.add_argument("--log-level", default="WARNING")
     args = p.parse_args(argv)
@@ -925,6 +1045,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"skip {name}: {exc}")  # noqa: T201
             continue
         available.append((name, scenario.robot, scenario.duration_s))
+    seeded: dict[str, dict[str, Any]] = {}
+    for seed in args.seed:
+        try:
+            seeded.update(read_rows(Path(seed)))
+        except (OSError, ValueError) as exc:
+            p.error(f"--seed {seed}: {exc}")
     settings = {"on": (True,), "off": (False,), "both": (True, False)}[args.safety]
     specs = plan(available, strategies, modes, settings, args.repeats)
     rows = run_all(
@@ -934,7 +1060,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         margin_m=args.margin,
         resume=args.resume,
         report_only=args.report_only,
+        commit=code_revision(),
+        seeded=seeded,
     )
+    if args.export:
+        export_rows(rows, Path(args.export))
     if skipped:
         with open(out / "skipped.json", "w", encoding="utf-8") as fh:
             json.dump(skipped, fh, indent=2)

@@ -15,7 +15,10 @@ from deploy.compare import (
     RunSpec,
     cap_excess,
     cell_metrics,
+    code_revision,
+    export_rows,
     plan,
+    read_rows,
     run_all,
     run_metrics,
     time_to_goal,
@@ -298,3 +301,51 @@ def test_report_only_reads_the_finished_runs_and_runs_none(tmp_path: Path) -> No
     assert "1 of its 2 runs" in (tmp_path / "compare.md").read_text("utf-8")
     write_markdown(rows, tmp_path / "whole.md", planned=1)
     assert "Part of" not in (tmp_path / "whole.md").read_text("utf-8")
+
+
+def test_rows_exported_seed_a_later_comparison(tmp_path: Path) -> None:
+    specs = plan([("case2", "ur5e", 5.0)], ["a", "b"], ["I"], (True, False), 1)
+
+    def run_one(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        return {"controller_exit_code": 0, "goal_reached": True}
+
+    first = run_all(
+        specs[:2], tmp_path / "one", run_one, commit="abc", status_stream=io.StringIO()
+    )
+    assert {r["commit"] for r in first} == {"abc"}
+    export_rows(first, tmp_path / "rows.jsonl")
+    lines = (tmp_path / "rows.jsonl").read_text("utf-8").splitlines()
+    assert len(lines) == 2 and "run_dir" not in lines[0]
+    seeded = read_rows(tmp_path / "rows.jsonl")
+    assert sorted(seeded) == sorted(spec.label for spec, _, _ in specs[:2])
+    assert read_rows(tmp_path / "one" / "compare.json").keys() == seeded.keys()
+
+    ran: list[str] = []
+
+    def count(spec: RunSpec, run_dir: Path) -> dict[str, Any]:
+        ran.append(spec.label)
+        return {"controller_exit_code": 0}
+
+    rows = run_all(
+        specs, tmp_path / "two", count, seeded=seeded, commit="def",
+        status_stream=io.StringIO(),
+    )  # fmt: skip
+    assert ran == [spec.label for spec, _, _ in specs[2:]]  # the seeded ones not
+    assert [r["commit"] for r in rows] == ["abc", "abc", "def", "def"]
+    assert [r["strategy"] for r in rows] == ["a", "a", "b", "b"]
+
+
+def test_rows_that_are_not_rows_are_a_clear_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"scenario": "case2"}\n', "utf-8")
+    with pytest.raises(ValueError, match="row 1 is not a comparison row"):
+        read_rows(bad)
+    bad.write_text('{"scenario": "case2"\n', "utf-8")
+    with pytest.raises(ValueError, match=r"bad\.jsonl:1: not JSON"):
+        read_rows(bad)
+
+
+def test_the_code_revision_is_the_checkout_s(tmp_path: Path) -> None:
+    here = code_revision()
+    assert here is None or len(here.split("+")[0]) == 12
+    assert code_revision(tmp_path) is None  # not a checkout
