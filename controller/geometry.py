@@ -804,6 +804,7 @@ class _ObstacleTable(NamedTuple):
         ids: Feed ids, (N,).
         boxes: Per box: its row, centre [m] (3,), rotation box to base (3, 3)
             and half extents [m] (3,).
+        moving: Whether any obstacle has a velocity.
     """
 
     q0: Matrix
@@ -814,6 +815,7 @@ class _ObstacleTable(NamedTuple):
     radius_sum: Matrix
     ids: IndexArray
     boxes: list[_Box]
+    moving: bool
 
 
 class SceneBuilder:
@@ -845,7 +847,9 @@ class SceneBuilder:
         self._last_table: _ObstacleTable | None = None
         self._radii = model.capsule_radii
 
-    def __call__(self, obstacles: Sequence[Obstacle]) -> DistanceScene:
+    def __call__(
+        self, obstacles: Sequence[Obstacle], lead_s: float = 0.0
+    ) -> DistanceScene:
         r"""Distances of every capsule to every obstacle, without Jacobians.
 
         Call after ``model.update(q)``. Spheres and capsules take one
@@ -855,6 +859,10 @@ class SceneBuilder:
 
         Args:
             obstacles: The obstacles in the base frame (protocol schema).
+            lead_s: Measure the obstacles as they are this long after their
+                poses [s], each moved on at its own velocity, ``p + v lead``
+                (orientation and size kept): the data's age, so that the
+                distances are those of now, not of when the feed saw them.
 
         Returns:
             The scene: ``len(obstacles) * m`` pairs, obstacle-major.
@@ -866,15 +874,23 @@ class SceneBuilder:
         seg = model.capsule_segments()
         m = seg.p0.shape[0]
         table = self._table(obstacles)
+        q0 = table.q0
+        boxes = table.boxes
+        if lead_s > 0.0 and table.moving:
+            q0 = q0 + lead_s * table.velocity
+            boxes = [
+                (j, centre + lead_s * table.velocity[j], rotation, half)
+                for j, centre, rotation, half in boxes
+            ]
         x = np.empty((count, m))
         t = np.empty((count, m))
         d_o = np.empty((count, m))
         native.segment_pairs(
-            seg.p0, seg.d_l, seg.l2, seg.inv_l2, table.q0, table.d2, x, t, d_o
+            seg.p0, seg.d_l, seg.l2, seg.inv_l2, q0, table.d2, x, t, d_o
         )
         explicit: dict[int, tuple[Vector, Vector]] = {}
         inside: list[tuple[_Box, list[int]]] = []
-        for box in table.boxes:
+        for box in boxes:
             j, centre, rotation, half = box
             # Exact closest points, compiled (kernels.box_pairs); an axis
             # inside the box is measured by coal's signed distance below.
@@ -899,7 +915,7 @@ class SceneBuilder:
             d_o=d_o,
             x=x,
             t=t,
-            q0=table.q0,
+            q0=q0,
             d2=table.d2,
             rho=table.rho,
             obstacle_ids=table.ids,
@@ -962,6 +978,7 @@ class SceneBuilder:
             radius_sum=self._radii[None, :] + rho_column[:, None],
             ids=values[:, 11].astype(np.intp),
             boxes=boxes,
+            moving=bool(np.any(values[:, 9] > 0.0)),
         )
         if isinstance(obstacles, tuple):
             self._last_obstacles = obstacles

@@ -94,6 +94,7 @@ class ControlStep:
         obstacles: Sequence[Obstacle],
         reference: TaskReference,
         dt: float,
+        lead_s: float = 0.0,
     ) -> StepResult:
         """Run one cycle.
 
@@ -102,6 +103,8 @@ class ControlStep:
             obstacles: Obstacles in the robot base frame (protocol schema).
             reference: The planned TCP pose and twist for this cycle.
             dt: Control period [s].
+            lead_s: The obstacles' age [s]: they are measured moved on at
+                their velocities by this much (:class:`SceneBuilder`).
 
         Returns:
             The strategy's joint velocity command [rad/s] and diagnostics.
@@ -112,6 +115,6 @@ class ControlStep:
             _ = self.self_collision  # selected at the first q (no prepare)
         kin = KinematicState.from_model(model)
         self._kin = kin
-        scene = self._builder(obstacles)
+        scene = self._builder(obstacles, lead_s)
         self._scene = scene
         return self.strategy.step(kin, reference, scene, dt)

@@ -10,7 +10,10 @@ and the ideal run (``controller.ideal``) all call it, so the rules below hold
 the same way in each, and they are unit-tested without processes:
 
 1. **Strategy.** :class:`~controller.loop.ControlStep` updates the model,
-   measures the distances and asks the strategy for ``qd_strategy``.
+   measures the distances and asks the strategy for ``qd_strategy``. Fresh
+   obstacles are measured where they are now: each moved on at its velocity
+   by the data's age (``p + v * age``, no inflation), since a pose is up to
+   a feed period and a network hop old when the cycle runs.
 2. **Stale data** (older than ``stale_after_s``, or none yet). Without the
    safety layer the arm is stopped where it is (``STOP``: the robot
    decelerates), as the raw methods did. With the layer the task is given up
@@ -726,9 +729,14 @@ class CyclePolicy:
                 math.nan, math.nan, None, None, tuple(events),
             )  # fmt: skip
         seen = obstacles
+        lead_s = 0.0
         if stale and age_s is not None:
             seen = extrapolate(obstacles, age_s, p.stale_speed_bound, p.stale_horizon_s)
-        result = self.step.compute(q, seen, reference, dt)
+        elif age_s is not None and age_s > 0.0:
+            # Fresh data are still up to a feed period and a hop old: measure
+            # the obstacles where they are now (rule 2), not where they were.
+            lead_s = age_s
+        result = self.step.compute(q, seen, reference, dt, lead_s)
         desired: Vector = result.qd
         if p.tcp_speed_cap is not None:
             kin = self.step.last_kinematics

@@ -164,6 +164,7 @@ from controller.arrays import BoolArray, IndexArray, Matrix, Vector
 from controller.geometry import DistanceScene, StaleSceneError
 from controller.self_collision import SelfCollision, SelfDistanceScene
 from protocol.process.config import ConfigError
+from protocol.rtde import command_channel as cc
 
 __all__ = [
     "CAP_LOOKAHEAD_PERIODS",
@@ -181,10 +182,11 @@ TABLE: Final = "controller.safety"
 """Configuration table of :class:`SafetyParams` (the prefix of its errors' keys)."""
 _GUARD_MARGIN: Final = 1e-12
 """Relative shrink of the acceleration window, against the guard's rounding."""
-CAP_LOOKAHEAD_PERIODS: Final = 2
+CAP_LOOKAHEAD_PERIODS: Final = 1 + cc.DEFAULT_WATCHDOG_CYCLES
 """Periods ahead the speed cap is evaluated (:meth:`SafetyLayer.cap_distance_ahead`):
-the one the command acts over and one more for a command that arrives after the
-robot's tick."""
+the one the command acts over and every period the robot goes on with it when no
+new command comes (the program's watchdog, ``DEFAULT_WATCHDOG_CYCLES``, then
+decelerates the arm): a late or missing command does not outrun the cap."""
 _ACTIVE_TOL: Final = 1e-9
 """A damper row within this of its bound [m/s or rad/s] counts as active."""
 _CHECK_TOL: Final = 1e-9
@@ -648,7 +650,8 @@ class SafetyLayer:
 
         ``cap_min`` at ``d <= d_s``, linear up to ``max(qd_max)`` at
         ``cap_distance`` and beyond (module docstring). :meth:`filter`
-        evaluates it two periods ahead (:meth:`cap_distance_ahead`).
+        evaluates it :data:`CAP_LOOKAHEAD_PERIODS` ahead
+        (:meth:`cap_distance_ahead`).
         """
         p = self.params
         if d >= p.cap_distance:
@@ -658,17 +661,18 @@ class SafetyLayer:
         return self._cap_floor + self._cap_slope * (d - p.d_safe)
 
     def cap_distance_ahead(self, rows: PairRows, qd_previous: npt.ArrayLike) -> float:
-        """The distance the speed cap is evaluated at [m]: two periods ahead.
+        """The distance the speed cap is evaluated at [m]: the watchdog window ahead.
 
         ``min`` over the capping rows of ``d + h min(0, g . qd_previous +
-        drift)``, ``h`` = :attr:`cap_horizon_s`: where each pair will be
-        after ``h`` at the previous command's rate (an opening pair at its
-        distance now). The command decided now is what the arm moves at over
-        the next period, the state that reports it comes one period later,
-        and a command that reaches the robot after its tick acts one period
-        later still; capped at this distance, the joint speeds the robot
-        reports stay within the cap at the clearance it then has (the command
-        differs from the previous one by at most ``qdd_max dt``, a
+        drift)``, ``h`` = :attr:`cap_horizon_s` (:data:`CAP_LOOKAHEAD_PERIODS`
+        periods): where each pair will be after ``h`` at the previous
+        command's rate (an opening pair at its distance now). The command
+        decided now is what the arm moves at over the next period, and the
+        robot goes on with it for as many periods as its watchdog allows when
+        the next command is late or lost (a stalled cycle, a skipped state);
+        capped at this distance, the joint speeds the robot reports stay
+        within the cap at the clearance it has over that whole window (the
+        command differs from the previous one by at most ``qdd_max dt``, a
         second-order term). ``inf`` without capping rows.
         """
         previous = np.asarray(qd_previous, dtype=np.float64)

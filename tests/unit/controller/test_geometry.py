@@ -330,6 +330,34 @@ def test_mixed_shapes_keep_obstacle_order_and_ids() -> None:
     assert scene.argmin() == int(np.argmin(scene.d))
 
 
+def test_a_lead_measures_each_obstacle_moved_on_at_its_velocity() -> None:
+    MODEL.update(HOME)
+    v = {10: (0.5, -0.2, 0.1), 11: (-0.3, 0.0, 0.4), 12: (0.0, 0.0, 0.0)}
+    seen = (
+        Obstacle(10, Shape.SPHERE, (0.3, 0.3, 0.3), size=(0.05,), velocity=v[10]),
+        Obstacle(11, Shape.BOX, (-0.3, 0.2, 0.3), size=(0.05, 0.05, 0.05),
+                 velocity=v[11]),
+        Obstacle(12, Shape.CAPSULE, (0.0, 0.4, 0.4), size=(0.04, 0.1)),
+    )  # fmt: skip
+    lead = 0.012
+    now = [
+        Obstacle(o.id, o.shape, (o.position[0] + lead * v[o.id][0],
+                 o.position[1] + lead * v[o.id][1], o.position[2] + lead * v[o.id][2]),
+                 size=o.size, velocity=o.velocity)
+        for o in seen
+    ]  # fmt: skip
+    builder = SceneBuilder(MODEL)
+    ahead = builder(seen, lead)
+    moved = compute_scene(MODEL, now)
+    np.testing.assert_allclose(ahead.d, moved.d, atol=1e-12)
+    np.testing.assert_allclose(ahead.normal, moved.normal, atol=1e-12)
+    np.testing.assert_allclose(ahead[0].p_obstacle, moved[0].p_obstacle, atol=1e-12)
+    # No lead, or no velocity: the poses as seen (the table is reused).
+    np.testing.assert_array_equal(builder(seen).d, compute_scene(MODEL, seen).d)
+    still = (seen[2],)
+    np.testing.assert_array_equal(builder(still, lead).d, compute_scene(MODEL, still).d)
+
+
 def test_lazy_pair_vectors_equal_the_array_vectors() -> None:
     MODEL.update(HOME + 0.2)
     obstacles = [sphere([0.1 * i, 0.3, 0.4], 0.05, i) for i in range(5)]

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from controller.command_guard import CommandGuard
+from controller.geometry import compute_scene
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.policy import (
@@ -106,6 +107,25 @@ def test_stale_obstacles_move_on_and_grow_up_to_the_horizon() -> None:
     c, b = extrapolate([capsule, box], 0.2, 0.5, 1.0)
     assert c.size == pytest.approx((0.14, 0.3))  # the radius, not the length
     assert b.size == pytest.approx((0.2, 0.3, 0.4))
+
+
+def test_fresh_obstacles_are_measured_where_they_are_now() -> None:
+    # A pose 8 ms old of a sphere moving at 0.5 m/s is 4 mm behind the truth:
+    # the cycle measures it moved on by its age, not inflated.
+    ball = sphere((0.5, 0.0, 0.3), 0.05, 7, (-0.5, 0.0, 0.0))
+    now = sphere((0.5 - 0.5 * 0.008, 0.0, 0.3), 0.05, 7, (-0.5, 0.0, 0.0))
+    policy = _policy(np.zeros(6), _layer())
+    ref = hold(*home_pose())(0.0)
+    policy.cycle(HOME, np.zeros(6), (ball,), age_s=0.008, reference=ref, dt=DT)
+    seen = policy.step.last_scene
+    assert seen is not None
+    model = RobotModel.from_description(UR5E)
+    model.update(HOME)
+    np.testing.assert_allclose(seen.d, compute_scene(model, [now]).d, atol=1e-12)
+    policy.cycle(HOME, np.zeros(6), (ball,), age_s=0.0, reference=ref, dt=DT)
+    seen = policy.step.last_scene
+    assert seen is not None
+    np.testing.assert_allclose(seen.d, compute_scene(model, [ball]).d, atol=1e-12)
 
 
 # ------------------------------------------------------------------ blocked monitor

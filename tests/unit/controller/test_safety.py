@@ -29,11 +29,14 @@ from controller.safety import (
 )
 from controller.self_collision import SelfCollision, self_obstacle_id
 from protocol.process.config import ConfigError
+from protocol.rtde import command_channel as cc
 from protocol.wire.obstacles import Obstacle, Shape
 from protocol.world.robots import IIWA7, UR5E, RobotDescription, get_description
 from tests.unit.controller.controller_cases import Array
 
 DT = 0.002
+H = (1 + cc.DEFAULT_WATCHDOG_CYCLES) * DT
+"""How far ahead the speed cap looks [s]: the watchdog window."""
 TOL = 1e-9
 REACH = 1.0
 """[m] bounds the distance of any capsule point from any joint axis (both robots)."""
@@ -79,13 +82,13 @@ def _box(layer: SafetyLayer, prev: Array, cap: float) -> tuple[Array, Array]:
 
 
 def _cap(layer: SafetyLayer, rows: PairRows, prev: Array) -> float:
-    """The cap at the capping rows' distance two periods ahead at ``prev``'s rate."""
+    """The cap at the capping rows' distance ``H`` ahead at ``prev``'s rate."""
     p = layer.params
     top = float(layer.qd_max.max())
     if not rows.capped.any():
         return top
     rate = rows.gradient[rows.capped] @ prev + rows.drift[rows.capped]
-    d = float(np.min(rows.d[rows.capped] + 2 * DT * np.minimum(rate, 0.0)))
+    d = float(np.min(rows.d[rows.capped] + H * np.minimum(rate, 0.0)))
     ramp = min(max((d - p.d_safe) / (p.cap_distance - p.d_safe), 0.0), 1.0)
     return p.cap_min + (top - p.cap_min) * ramp
 
@@ -419,7 +422,7 @@ def test_the_cap_holds_near_an_obstacle_and_is_reached_at_the_deceleration_bound
     result = layer.filter(q, full, rest, rows)
     assert np.all(np.abs(result.qd) <= np.minimum(qd_max, cap) + 1e-12)
     # From full speed: decelerate at the bound until under the cap (the cap
-    # of each cycle: the distance two periods ahead at the previous command).
+    # of each cycle: the distance H ahead at the previous command).
     prev = full.copy()
     a = np.array(desc.qdd_max) * DT
     guard = CommandGuard(desc.qd_max, desc.qdd_max, DT)
@@ -538,7 +541,8 @@ def test_beyond_the_influence_distance_the_closest_pair_still_sets_the_cap() -> 
     assert layer.d_influence < scene.d_min < layer.params.cap_distance
     rows = rows_from_scene(scene, layer.d_influence)
     assert rows.d.tolist() == [scene.d_min]
-    previous = np.full(6, layer.speed_cap(scene.d_min) - 0.05)
+    # Under the cap ahead by less than one period's change: it is reached.
+    previous = np.full(6, layer.speed_cap(scene.d_min) - 0.15)
     ahead = layer.cap_distance_ahead(rows, previous)
     assert ahead <= scene.d_min
     cap = layer.speed_cap(ahead)
@@ -689,9 +693,10 @@ def test_the_issue_s_elbow_case_neither_whirls_nor_touches() -> None:
     assert alone < 0.0
 
 
-def test_the_cap_looks_two_periods_ahead_of_closing_pairs_only() -> None:
+def test_the_cap_looks_the_watchdog_window_ahead_of_closing_pairs_only() -> None:
     layer = _layer(UR5E)
-    assert layer.cap_horizon_s == 2 * DT
+    # The command period and the periods the robot goes on without a new one.
+    assert layer.cap_horizon_s == H == (1 + cc.DEFAULT_WATCHDOG_CYCLES) * DT
     g = np.array([[1.0, 0, 0, 0, 0, 0], [0, 1.0, 0, 0, 0, 0]])
     rows = PairRows(
         d=np.array([0.10, 0.12]),
@@ -702,15 +707,15 @@ def test_the_cap_looks_two_periods_ahead_of_closing_pairs_only() -> None:
         capped=np.array([True, True]),
     )
     rest = np.zeros(6)
-    assert layer.cap_distance_ahead(rows, rest) == pytest.approx(0.10 - 0.5 * 2 * DT)
+    assert layer.cap_distance_ahead(rows, rest) == pytest.approx(0.10 - 0.5 * H)
     opening = np.array([2.0, 0, 0, 0, 0, 0])  # the arm outruns it: at d now
     assert layer.cap_distance_ahead(rows, opening) == pytest.approx(0.10)
     closing = np.array([0.0, -8.0, 0, 0, 0, 0])  # the second pair closes faster
-    assert layer.cap_distance_ahead(rows, closing) == pytest.approx(0.12 - 8.0 * 2 * DT)
+    assert layer.cap_distance_ahead(rows, closing) == pytest.approx(0.12 - 8.0 * H)
     uncapped = rows._replace(capped=np.array([False, False]))
     assert layer.cap_distance_ahead(uncapped, rest) == math.inf
     result = layer.filter(np.zeros(6), np.zeros(6), rest, rows)
-    assert result.speed_cap == pytest.approx(layer.speed_cap(0.10 - 0.5 * 2 * DT))
+    assert result.speed_cap == pytest.approx(layer.speed_cap(0.10 - 0.5 * H))
     law = layer.speed_cap_law()
     assert law == {
         "d_safe": layer.d_safe,
