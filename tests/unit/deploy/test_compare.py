@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from deploy.compare import (
+    COMPARISON_SET,
+    ROW_KEYS,
     RunSpec,
     cap_excess,
     cell_metrics,
@@ -349,3 +351,17 @@ def test_the_code_revision_is_the_checkout_s(tmp_path: Path) -> None:
     here = code_revision()
     assert here is None or len(here.split("+")[0]) == 12
     assert code_revision(tmp_path) is None  # not a checkout
+
+
+def test_the_committed_rows_are_rows_of_the_shipped_comparison() -> None:
+    """docs/results/compare.jsonl: what the docs' tables were made from."""
+    path = Path(__file__).resolve().parents[3] / "docs" / "results" / "compare.jsonl"
+    rows = read_rows(path)
+    assert rows, "no rows"
+    for label, row in rows.items():
+        assert row["scenario"] in COMPARISON_SET, label
+        assert row["mode"] in ("I", "II", "III"), label
+        assert 1 <= row["rep"] <= 3, label
+        assert isinstance(row["commit"], str) and len(row["commit"]) >= 12, label
+        assert "run_dir" not in row, label
+        assert set(row) <= set(ROW_KEYS), label
