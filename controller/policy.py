@@ -734,7 +734,7 @@ class CyclePolicy:
             seen = extrapolate(obstacles, age_s, p.stale_speed_bound, p.stale_horizon_s)
         elif age_s is not None and age_s > 0.0:
             # Fresh data are still up to a feed period and a hop old: measure
-            # the obstacles where they are now (rule 2), not where they were.
+            # the obstacles where they are now (rule 1), not where they were.
             lead_s = age_s
         result = self.step.compute(q, seen, reference, dt, lead_s)
         desired: Vector = result.qd
