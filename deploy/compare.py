@@ -682,9 +682,10 @@ def write_plots(
 
 
 ROW_FILE: Final = "row.json"
+"""Each finished run's row, in its run directory: what ``--resume`` keeps."""
 _REPO: Final = Path(__file__).resolve().parents[1]
 _EXPORT_DIGITS: Final = 6
-"""Each finished run's row, in its run directory: what ``--resume`` keeps."""
+"""Significant digits of the floats :func:`export_rows` writes."""
 
 Planned = tuple[RunSpec, str, float]
 """A run of the comparison: its spec, robot name and task duration [s]."""
@@ -755,21 +756,19 @@ def code_revision(repo: Path = _REPO) -> str | None:
     ``+dirty`` follows with local changes to tracked files; None outside a git
     checkout (a row then does not say which code ran it).
     """
+
+    def git(*args: str) -> str:
+        return subprocess.run(
+            ["git", "-C", str(repo), *args],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+
     try:
-        head = subprocess.run(
-            ["git", "-C", str(repo), "rev-parse", "--short=12", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
+        head = git("rev-parse", "--short=12", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return None
     return f"{head}+dirty" if dirty else head
