@@ -178,9 +178,22 @@ def test_stall_holds_a_direction_then_releases_it(
     # first 0.4 s is the connection's start-up on a loaded machine (seen:
     # the first echo 546 ms late), not the stall under test.
     after_start_up = np.array(sent) - sent[0] >= 0.4
-    held = (rtt_ms > 20) & after_start_up
     rtt_ms = np.where(after_start_up, rtt_ms, 0.0)
-    print(f"\nstall: {held.sum()} held, longest {rtt_ms.max():.0f} ms")  # noqa: T201
+    # The held messages: the run of slowed ones around the slowest. A message
+    # slowed elsewhere is the host descheduling a vCPU for 20 ms or more (seen
+    # in CI: ten messages held 0.45 s after the stall), not the proxy.
+    slow = rtt_ms > 20
+    first = last = int(np.argmax(rtt_ms))
+    while first > 0 and slow[first - 1]:
+        first -= 1
+    while last < len(slow) - 1 and slow[last + 1]:
+        last += 1
+    held = np.zeros_like(slow)
+    held[first : last + 1] = True
+    print(  # noqa: T201
+        f"\nstall: {held.sum()} held, longest {rtt_ms.max():.0f} ms, "
+        f"{(slow & ~held).sum()} slowed elsewhere"
+    )
     assert 150 <= rtt_ms.max() <= 260
     assert 70 <= held.sum() <= 110  # 200 ms of messages every 2 ms
     # Held ones leave together: their receive times are within a few ms.

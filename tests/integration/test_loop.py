@@ -10,12 +10,9 @@ import numpy as np
 import pytest
 
 from deploy.launcher import RunOptions, RunProcesses, launch
+from tests.support.host import host_kept_time
 
 pytestmark = pytest.mark.timeout(120)
-
-
-ROBOT_MISSED_SHARE = 0.05
-"""Above this share of the emulator's own cycles missed, the host took them."""
 
 
 def _assert_loop_rate(s: dict) -> None:  # type: ignore[type-arg]
@@ -29,9 +26,8 @@ def _assert_loop_rate(s: dict) -> None:  # type: ignore[type-arg]
     kept its cycle; the controller's own cycle time always.
     """
     assert s["compute_us"]["p50"] < 2000, s["compute_us"]
-    ticks, missed = s["robot_ticks"], s["robot_missed_ticks"]
-    if missed <= ROBOT_MISSED_SHARE * (ticks + missed):
-        assert s["loop_hz_mean"] > 400, (s["loop_hz_mean"], ticks, missed)
+    if host_kept_time(s):
+        assert s["loop_hz_mean"] > 400, (s["loop_hz_mean"], s["robot_missed_ticks"])
 
 
 def _run(tmp_path: Path, scenario: str, mode: str = "I", **kw: object) -> dict:  # type: ignore[type-arg]

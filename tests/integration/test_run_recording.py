@@ -13,13 +13,16 @@ from mcap.reader import make_reader
 
 from controller.recording import FILE_NAME, TOPICS, read_recording
 from deploy.launcher import RunOptions, RunProcesses, launch
+from tests.support.host import host_kept_time
 
 pytestmark = pytest.mark.timeout(90)
 
 RATE_HZ = 500.0
 RATE_SHARE = 0.8
-"""Of the nominal rate, the loop keeps at least this on the noisy 2-core VM
-(``_assert_loop_rate`` of test_loop.py judges the rate itself)."""
+"""Of the nominal rate, the loop keeps at least this while the host gives the
+run its time (:func:`~tests.support.host.host_kept_time`); test_loop.py judges
+the rate itself. The recording must hold every cycle the controller ran
+whatever the host does."""
 
 
 def test_the_recording_holds_the_cycles_and_the_obstacles(tmp_path: Path) -> None:
@@ -55,8 +58,9 @@ def test_the_recording_holds_the_cycles_and_the_obstacles(tmp_path: Path) -> Non
     with np.load(tmp_path / "cycles.npz") as c:
         v = {k: c[k] for k in c.files}
     rows = len(v["t"])
-    assert len(joints) == rows == counts["/swerve/joint_states"]
-    assert rows >= RATE_SHARE * RATE_HZ * 3.0
+    assert len(joints) == rows == counts["/swerve/joint_states"] == s["cycles"]
+    if host_kept_time(s):
+        assert rows >= RATE_SHARE * RATE_HZ * 3.0, (rows, s["robot_missed_ticks"])
     assert len(cycles) == rows
     for name in ("q", "qd", "qd_cmd", "qd_strategy"):
         np.testing.assert_allclose([m[name] for m in joints], v[name], rtol=1e-9)
@@ -105,8 +109,9 @@ def test_a_killed_controller_leaves_a_recording_up_to_the_last_second(
     lost_s = (killed_ns[0] - last) / 1e9
     assert lost_s <= 1.0, lost_s
     elapsed_s = (killed_ns[0] - first) / 1e9
-    assert len(joints) >= RATE_SHARE * RATE_HZ * (elapsed_s - 1.0), (
-        len(joints),
-        elapsed_s,
-    )
+    if host_kept_time(s):
+        assert len(joints) >= RATE_SHARE * RATE_HZ * (elapsed_s - 1.0), (
+            len(joints),
+            elapsed_s,
+        )
     assert any(topic == "/swerve/obstacles" for topic, *_ in read_recording(path))
