@@ -4,6 +4,7 @@ from collections.abc import Iterator
 
 import pytest
 
+from tests.support.host import StealMeter
 from tests.support.processes import EmulatorProcess
 from tests.support.realtime import realtime_harness
 
@@ -14,6 +15,13 @@ def emulator() -> Iterator[EmulatorProcess]:
     with EmulatorProcess() as emu:
         yield emu
         assert emu.stop() == 0, emu.log_text()
+
+
+@pytest.fixture
+def host() -> Iterator[StealMeter]:
+    """The host's steal over the test: the witness of its timing bounds."""
+    with StealMeter() as meter:
+        yield meter
 
 
 # Every test here runs as a real-time client would (tests/support/realtime.py).

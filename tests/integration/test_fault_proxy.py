@@ -28,6 +28,7 @@ from deploy.launcher import RunOptions, launch
 from protocol.rtde import command_channel as cc
 from protocol.world.robots import get_description
 from tests.support.faultproxy import EchoServer, start_proxy
+from tests.support.host import StealMeter
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -318,14 +319,17 @@ def _cycles(tmp_path: Path) -> dict[str, np.ndarray[Any, Any]]:
         return {k: data[k] for k in data.files}
 
 
-def test_loop_under_tcp_delay_and_jitter(tmp_path: Path) -> None:
+def test_loop_under_tcp_delay_and_jitter(tmp_path: Path, host: StealMeter) -> None:
     s = _loop(tmp_path, "tcp", "--delay-ms", "2", "--jitter-ms", "1")
     _assert_safe_end(s)
     assert s["goal_reached"], s["final_position_error_m"]
     lat = s["latency_us"]
     print(f"\nlatency p50 {lat['p50']:.0f} µs, p99 {lat['p99']:.0f} µs")  # noqa: T201
-    # Twice 2 ms (+ the order-preserving jitter's share) on top of ~0.3-0.5 ms.
-    assert 4000 <= lat["p50"] <= 7500
+    # Twice 2 ms (+ the order-preserving jitter's share) on top of ~0.3-0.5 ms;
+    # a host that takes the time can only add to it (seen in CI: 13.5 ms).
+    assert lat["p50"] >= 4000
+    if host.host_kept_time(s):
+        assert lat["p50"] <= 7500
     assert s["lost_commands"] == 0 and s["reordered_commands"] == 0
     # A command computed from state k now arrives after tick k+1: late.
     assert s["late_commands"] >= 0.5 * s["commands_received"]

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 
 from deploy.launcher import RunOptions, RunProcesses, launch
-from tests.support.host import host_kept_time
+from tests.support.host import StealMeter
 
 pytestmark = pytest.mark.timeout(120)
 
 
-def _assert_loop_rate(s: dict) -> None:  # type: ignore[type-arg]
+def _assert_loop_rate(s: dict, host: StealMeter) -> None:  # type: ignore[type-arg]
     """The controller's cycle fits its 2 ms; the loop ran near 500 Hz if the robot did.
 
     The loop runs at the rate of the robot's states. On this VM the host
@@ -26,7 +26,7 @@ def _assert_loop_rate(s: dict) -> None:  # type: ignore[type-arg]
     kept its cycle; the controller's own cycle time always.
     """
     assert s["compute_us"]["p50"] < 2000, s["compute_us"]
-    if host_kept_time(s):
+    if host.host_kept_time(s):
         assert s["loop_hz_mean"] > 400, (s["loop_hz_mean"], s["robot_missed_ticks"])
 
 
@@ -40,7 +40,7 @@ def _run(tmp_path: Path, scenario: str, mode: str = "I", **kw: object) -> dict: 
     [("case1", "I"), ("case2", "I"), ("case2", "II"), ("case2", "III"), ("case3", "I")],
 )
 def test_paper_case_avoids_and_reaches_goal(
-    tmp_path: Path, scenario: str, mode: str
+    tmp_path: Path, scenario: str, mode: str, host: StealMeter
 ) -> None:
     s = _run(tmp_path, scenario, mode)
     assert s["controller_exit_code"] == 0
@@ -52,7 +52,7 @@ def test_paper_case_avoids_and_reaches_goal(
         assert s["min_clearance_m"] > 0.0
     assert s["goal_reached"], s["final_position_error_m"]
     assert s["final_orientation_error_rad"] < 0.05
-    _assert_loop_rate(s)
+    _assert_loop_rate(s, host)
     assert s["robot_at_rest_at_exit"]
     for name in ("cycles.npz", "summary.json", "controller.log", "emulator.log"):
         assert (tmp_path / name).exists()

@@ -28,6 +28,7 @@ from protocol.wire.feed_description import decode_description
 from protocol.wire.keys import describe_key, feed_liveliness_key, scene_key
 from protocol.wire.obstacles import Scene, decode_scene
 from protocol.world.scenario_file import load_scenario
+from tests.support.host import StealMeter
 from tests.support.processes import free_port
 
 pytestmark = pytest.mark.timeout(60)
@@ -214,7 +215,11 @@ def test_scenes_arrive_in_order_and_match_the_scenario(
 
 @pytest.mark.parametrize("rate_hz", [100, 500])
 def test_rate_at_the_subscriber(
-    feeds: list[Feed], port: int, session: zenoh.Session, rate_hz: int
+    feeds: list[Feed],
+    port: int,
+    session: zenoh.Session,
+    rate_hz: int,
+    host: StealMeter,
 ) -> None:
     start_feed(
         feeds,
@@ -256,9 +261,15 @@ def test_rate_at_the_subscriber(
     # time, at any priority (docs/testing.md): the feed skips the slots it
     # slept through (on its grid, no catch-up) and zenoh drops a few scenes
     # queued meanwhile. The bounds hold there and still fail a feed that
-    # runs slow, bursts, or loses scenes in earnest.
-    assert lost <= 0.05 * published, f"{lost} of {published} scenes lost"
-    assert 0.7 * 2.0 * rate_hz <= published <= 1.05 * 2.0 * rate_hz + 2
+    # runs slow, bursts, or loses scenes in earnest. In a phase where the host
+    # takes more than that (the steal witness, tests/support/host.py; seen in
+    # CI: 31 of 609 lost), only the loose bounds are judged.
+    assert published <= 1.05 * 2.0 * rate_hz + 2
+    assert lost <= 0.2 * published, f"{lost} of {published} scenes lost"
+    assert published >= 0.5 * 2.0 * rate_hz
+    if host.host_kept_time():
+        assert lost <= 0.05 * published, f"{lost} of {published} scenes lost"
+        assert published >= 0.7 * 2.0 * rate_hz
     arrivals = [arrival for arrival, _ in window]
     gaps_us = [(b - a) / 1e3 for a, b in itertools.pairwise(arrivals)]
     assert statistics.median(gaps_us) == pytest.approx(1e6 / rate_hz, rel=0.1)

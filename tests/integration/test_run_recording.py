@@ -13,19 +13,21 @@ from mcap.reader import make_reader
 
 from controller.recording import FILE_NAME, TOPICS, read_recording
 from deploy.launcher import RunOptions, RunProcesses, launch
-from tests.support.host import host_kept_time
+from tests.support.host import StealMeter
 
 pytestmark = pytest.mark.timeout(90)
 
 RATE_HZ = 500.0
 RATE_SHARE = 0.8
 """Of the nominal rate, the loop keeps at least this while the host gives the
-run its time (:func:`~tests.support.host.host_kept_time`); test_loop.py judges
+run its time (:mod:`tests.support.host`); test_loop.py judges
 the rate itself. The recording must hold every cycle the controller ran
 whatever the host does."""
 
 
-def test_the_recording_holds_the_cycles_and_the_obstacles(tmp_path: Path) -> None:
+def test_the_recording_holds_the_cycles_and_the_obstacles(
+    tmp_path: Path, host: StealMeter
+) -> None:
     options = RunOptions(
         scenario="case3", duration_s=3.0, out=str(tmp_path), plots=False
     )
@@ -59,7 +61,7 @@ def test_the_recording_holds_the_cycles_and_the_obstacles(tmp_path: Path) -> Non
         v = {k: c[k] for k in c.files}
     rows = len(v["t"])
     assert len(joints) == rows == counts["/swerve/joint_states"] == s["cycles"]
-    if host_kept_time(s):
+    if host.host_kept_time(s):
         assert rows >= RATE_SHARE * RATE_HZ * 3.0, (rows, s["robot_missed_ticks"])
     assert len(cycles) == rows
     for name in ("q", "qd", "qd_cmd", "qd_strategy"):
@@ -81,7 +83,7 @@ def test_the_recording_holds_the_cycles_and_the_obstacles(tmp_path: Path) -> Non
 
 
 def test_a_killed_controller_leaves_a_recording_up_to_the_last_second(
-    tmp_path: Path,
+    tmp_path: Path, host: StealMeter
 ) -> None:
     killed_ns: list[int] = []
 
@@ -109,7 +111,7 @@ def test_a_killed_controller_leaves_a_recording_up_to_the_last_second(
     lost_s = (killed_ns[0] - last) / 1e9
     assert lost_s <= 1.0, lost_s
     elapsed_s = (killed_ns[0] - first) / 1e9
-    if host_kept_time(s):
+    if host.host_kept_time(s):
         assert len(joints) >= RATE_SHARE * RATE_HZ * (elapsed_s - 1.0), (
             len(joints),
             elapsed_s,

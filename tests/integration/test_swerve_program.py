@@ -14,7 +14,7 @@ from protocol.rtde import command_channel as cc
 from protocol.world.robots import UR5E
 from robot_emulator.kinematics import Kinematics, transform_from_pose
 from robot_emulator.programs import load_swerve_program
-from tests.support.host import ROBOT_MISSED_SHARE, host_kept_time
+from tests.support.host import ROBOT_MISSED_SHARE, StealMeter
 from tests.support.processes import EmulatorProcess
 from tests.support.rtde_client import RtdeTestClient
 
@@ -95,7 +95,9 @@ def test_commands_ignored_until_program_runs(driver: Driver) -> None:
     assert state[cc.PROGRAM_STATUS_REGISTER] == 0
 
 
-def test_speedj_tracked_with_latency_and_no_late_commands(driver: Driver) -> None:
+def test_speedj_tracked_with_latency_and_no_late_commands(
+    driver: Driver, host: StealMeter
+) -> None:
     driver.upload()
     qd = [0.3, -0.2, 0.1, 0.0, 0.0, 0.05]
     state = driver.run(400, qd, accel=3.0)
@@ -121,7 +123,7 @@ def test_speedj_tracked_with_latency_and_no_late_commands(driver: Driver) -> Non
     # while the host gives both sides their time: the emulator kept its ticks
     # and the client did not have to catch up (a skipped command is one of
     # two sent within one tick, after a stall on either side).
-    if host_kept_time(summary) and (
+    if host.host_kept_time(summary) and (
         summary["skipped_commands"] <= ROBOT_MISSED_SHARE * driver.cmd_seq
     ):
         late = summary["late_commands"]
