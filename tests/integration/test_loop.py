@@ -16,14 +16,16 @@ pytestmark = pytest.mark.timeout(120)
 
 
 def _assert_loop_rate(s: dict, host: StealMeter) -> None:  # type: ignore[type-arg]
-    """The controller's cycle fits its 2 ms; the loop ran near 500 Hz if the robot did.
+    """The controller's cycle fits its 2 ms; the loop ran near 500 Hz if let run.
 
     The loop runs at the rate of the robot's states. On this VM the host
     steals the vCPUs now and then at any priority: once 31 % of the CPU time
     for two minutes, when the emulator itself missed 1651 of its ~4900
     cycles and the loop ran at 99-394 Hz while its own compute p50 stayed at
-    0.7-1.1 ms (docs/testing.md). The rate is judged only when the emulator
-    kept its cycle; the controller's own cycle time always.
+    0.7-1.1 ms; once at 364 Hz with the emulator keeping its ticks, the
+    controller's vCPU taken instead (docs/testing.md). The rate is judged
+    only when neither witness of tests/support/host.py objects; the
+    controller's own cycle time always.
     """
     assert s["compute_us"]["p50"] < 2000, s["compute_us"]
     if host.host_kept_time(s):
