@@ -19,7 +19,7 @@ UV_COMPILE := $(UV) pip compile --quiet --generate-hashes --universal \
 	--python-version 3.11 --fork-strategy fewest --custom-compile-command 'make lock'
 STRESS_ARGS ?= tests/integration tests/interop
 
-.PHONY: run kernels test unit integration test-stress test-latest lock lint typecheck imports bench bench-peers bench-emulator bench-faultproxy paper compare cell soak faults fuzz clean help
+.PHONY: run kernels test unit integration test-stress test-latest lock lint typecheck imports bench bench-peers bench-emulator bench-faultproxy bench-instructions paper compare cell soak faults fuzz clean help
 
 help:
 	@echo "make run             set up .venv and run the main job: emulator, feed and"
@@ -36,6 +36,7 @@ help:
 	@echo "                     mink in .venv-peers): bench-results/peers.json"
 	@echo "make bench-emulator  emulator output period, overruns, input latency (JSON)"
 	@echo "make bench-faultproxy the fault proxy's own latency: pings through it, faults off"
+	@echo "make bench-instructions  instructions per cycle under valgrind (no VM noise; JSON)"
 	@echo "make paper           reproduce the paper's Table 2 (ideal vs networked, 3 cases x 3 modes)"
 	@echo "make compare         every strategy on the comparison scenarios, networked:"
 	@echo "                     runs/compare/latest/compare.{json,md} and plots"
@@ -144,6 +145,11 @@ $(PEERS_STAMP): requirements/peers.lock $(RUN_STAMP)
 
 bench-peers: $(DEV_STAMP) kernels $(PEERS_STAMP)
 	$(BIN)/python tests/bench/bench_peers.py --peer-python $(PEERS)/bin/python $(ARGS)
+
+# Instructions per cycle under valgrind's callgrind: the step's cost, counted
+# without the VM's noise (docs/performance.md, "Counted in instructions").
+bench-instructions: $(DEV_STAMP) kernels
+	$(BIN)/python tests/bench/bench_instructions.py $(ARGS)
 
 paper: kernels
 	$(BIN)/python -m deploy.paper $(ARGS)

@@ -30,11 +30,14 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from controller import native
+from controller.kernel_codes import (
+    GUARD_ACCEL_CLAMPED,
+    GUARD_NONFINITE,
+    GUARD_SPEED_CLAMPED,
+)
+
 __all__ = ["CommandGuard", "GuardVerdict"]
-
-
-def _ratio(value: float, limit: float) -> float:
-    return abs(value) / limit
 
 
 _F64 = npt.NDArray[np.float64]
@@ -76,9 +79,7 @@ class CommandGuard:
             msg = "limits and dt must be > 0"
             raise ValueError(msg)
         self._previous = np.zeros_like(self.qd_max)
-        self._qd_max_list: list[float] = self.qd_max.tolist()
-        self._dqd_max_list: list[float] = self.dqd_max.tolist()
-        self._dqd_max_sum = math.fsum(self._dqd_max_list)
+        self._dqd_max_sum = math.fsum(self.dqd_max.tolist())
         self._out = np.zeros_like(self.qd_max)
         self.speed_clamps = 0
         self.accel_clamps = 0
@@ -122,28 +123,21 @@ class CommandGuard:
         """
         cmd = np.asarray(qd, dtype=np.float64)
         out = self._out
-        # Scalar arithmetic on the n floats: the same IEEE operations as the
-        # array form, without a numpy call per step (each costs ~1 us here).
-        values = cmd.tolist() if cmd.shape == out.shape else None
-        if values is None or not all(map(math.isfinite, values)):
-            self.blocked += 1
+        # One compiled pass (kernels.guard_clamp): the same IEEE operations
+        # as the array form, without a numpy call per step.
+        code = (
+            native.guard_clamp(cmd, self._previous, self.qd_max, self.dqd_max, out)
+            if cmd.shape == out.shape
+            else GUARD_NONFINITE
+        )
+        if code == GUARD_NONFINITE:
             out[:] = 0.0
+            self.blocked += 1
             return out, GuardVerdict.BLOCKED
-        verdict = GuardVerdict.PASSED
-        speed_ratio = max(map(_ratio, values, self._qd_max_list))
-        if speed_ratio > 1.0:
-            values = [v / speed_ratio for v in values]
+        if not code:
+            return out, GuardVerdict.PASSED
+        if code & GUARD_SPEED_CLAMPED:
             self.speed_clamps += 1
-            verdict = GuardVerdict.CLAMPED
-        previous = self._previous.tolist()
-        change = [v - p for v, p in zip(values, previous, strict=True)]
-        accel_ratio = max(map(_ratio, change, self._dqd_max_list))
-        if accel_ratio > 1.0:
-            values = [
-                p + c / accel_ratio for p, c in zip(previous, change, strict=True)
-            ]
+        if code & GUARD_ACCEL_CLAMPED:
             self.accel_clamps += 1
-            verdict = GuardVerdict.CLAMPED
-        out[:] = values
-        self._previous[:] = values
-        return out, verdict
+        return out, GuardVerdict.CLAMPED

@@ -15,6 +15,9 @@ __all__ = [
     "FILTER_SLACK",
     "FILTER_SOLVED",
     "FILTER_UNCHANGED",
+    "GUARD_ACCEL_CLAMPED",
+    "GUARD_NONFINITE",
+    "GUARD_SPEED_CLAMPED",
     "JOINT_ROWS",
     "QP_DEGENERATE",
     "QP_INFEASIBLE",
@@ -46,6 +49,13 @@ FILTER_NONFINITE_COMMAND = 5
 """The desired or the previous command is not finite."""
 FILTER_NONFINITE_Q = 6
 """The joint positions are not finite."""
+
+GUARD_SPEED_CLAMPED = 1
+"""Bit of :func:`controller.kernels.guard_clamp`'s result: scaled onto the speeds."""
+GUARD_ACCEL_CLAMPED = 2
+"""Bit of the same: the change scaled onto ``qdd_max dt``."""
+GUARD_NONFINITE = 4
+"""The command was not finite (or of another length): refused, nothing else done."""
 
 JOINT_ROWS = (
     "qd_max", "dqd", "dqd_inner", "q_mid", "q_free", "q_min", "q_max",

@@ -50,6 +50,9 @@ from controller.kernel_codes import (
     FILTER_SLACK,
     FILTER_SOLVED,
     FILTER_UNCHANGED,
+    GUARD_ACCEL_CLAMPED,
+    GUARD_NONFINITE,
+    GUARD_SPEED_CLAMPED,
     QP_DEGENERATE,
     QP_INFEASIBLE,
     QP_OK,
@@ -61,6 +64,8 @@ __all__ = [
     "box_qp",
     "clik_step",
     "gram_solve",
+    "guard_clamp",
+    "layer_cycle",
     "layer_filter",
     "layer_problem",
     "obstacle_rows",
@@ -1362,3 +1367,183 @@ def layer_filter(  # noqa: PLR0917 (compiled calls are positional)
         out[j] = x[j]
     worst, active = _residual(a_mat, b, x, active_tol)
     return FILTER_SLACK, active, cap, d_min, max(0.0, -worst)
+
+
+@numba.njit(
+    "intp(float64[:], float64[:], float64[:], float64[:], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def guard_clamp(
+    cmd: np.ndarray,
+    previous: np.ndarray,
+    qd_max: np.ndarray,
+    dqd_max: np.ndarray,
+    out: np.ndarray,
+) -> int:  # pragma: no cover - compiled
+    """:meth:`controller.command_guard.CommandGuard.__call__`'s rules, whole.
+
+    The same IEEE operations in the same order as the guard's scalar and
+    array forms (so the same bits): the speed ratio ``max_j |cmd_j| /
+    qd_max_j``, above 1 the command divided by it; then the change from
+    ``previous``, ``max_j |change_j| / dqd_max_j``, above 1 ``previous +
+    change / ratio``.
+
+    Args:
+        cmd: The command [rad/s], shape (n,).
+        previous: The last command sent [rad/s], shape (n,); set to ``out``
+            unless refused.
+        qd_max: Joint speed limits [rad/s], shape (n,), > 0.
+        dqd_max: Per-period change limits ``qdd_max dt`` [rad/s], (n,), > 0.
+        out: The command to send, written [rad/s], shape (n,) (zeros when
+            refused).
+
+    Returns:
+        :data:`~controller.kernel_codes.GUARD_NONFINITE` for a non-finite
+        command (or one of another length; ``previous`` kept), else the bits
+        :data:`~controller.kernel_codes.GUARD_SPEED_CLAMPED` and
+        :data:`~controller.kernel_codes.GUARD_ACCEL_CLAMPED` of what acted.
+    """
+    n = out.shape[0]
+    if cmd.shape[0] != n:
+        out[:] = 0.0
+        return GUARD_NONFINITE
+    for j in range(n):
+        if not math.isfinite(cmd[j]):
+            out[:] = 0.0
+            return GUARD_NONFINITE
+    verdict = 0
+    speed_ratio = abs(cmd[0]) / qd_max[0]
+    for j in range(1, n):
+        speed_ratio = max(speed_ratio, abs(cmd[j]) / qd_max[j])
+    for j in range(n):
+        out[j] = cmd[j] / speed_ratio if speed_ratio > 1.0 else cmd[j]
+    if speed_ratio > 1.0:
+        verdict |= GUARD_SPEED_CLAMPED
+    accel_ratio = abs(out[0] - previous[0]) / dqd_max[0]
+    for j in range(1, n):
+        accel_ratio = max(accel_ratio, abs(out[j] - previous[j]) / dqd_max[j])
+    if accel_ratio > 1.0:
+        for j in range(n):
+            out[j] = previous[j] + (out[j] - previous[j]) / accel_ratio
+        verdict |= GUARD_ACCEL_CLAMPED
+    for j in range(n):
+        previous[j] = out[j]
+    return verdict
+
+
+@numba.njit(
+    "Tuple((intp, intp, intp))(float64[:], float64[:], float64[:], float64[:, :], "
+    "float64[:, :], float64[:, :], float64[:, :], intp[:], float64[:, :], intp[:], "
+    "float64[:, :], float64, boolean, boolean[:], float64[:, :], float64, "
+    "float64[:, :], intp[:, :], float64[:, :], float64[:], float64[:], "
+    "float64[:], float64[:, :], float64[:], float64[:, :], float64[:, :], "
+    "intp[:, :], boolean[:], float64[:], float64[:])",
+    cache=True,
+    nogil=True,
+)
+def layer_cycle(  # noqa: PLR0917 (compiled calls are positional)
+    d: np.ndarray,
+    x: np.ndarray,
+    t: np.ndarray,
+    q0: np.ndarray,
+    d2: np.ndarray,
+    p0: np.ndarray,
+    d_l: np.ndarray,
+    link: np.ndarray,
+    velocity: np.ndarray,
+    obstacle_ids: np.ndarray,
+    basis: np.ndarray,
+    d_influence: float,
+    has_explicit: bool,
+    explicit: np.ndarray,
+    explicit_normal: np.ndarray,
+    drift_offset: float,
+    ends: np.ndarray,
+    pair_index: np.ndarray,
+    pair_values: np.ndarray,
+    q: np.ndarray,
+    desired: np.ndarray,
+    previous: np.ndarray,
+    joints: np.ndarray,
+    scalars: np.ndarray,
+    gradient: np.ndarray,
+    rows_values: np.ndarray,
+    rows_index: np.ndarray,
+    capped: np.ndarray,
+    out: np.ndarray,
+    result: np.ndarray,
+) -> tuple[int, int, int]:  # pragma: no cover - compiled
+    r"""One cycle of the layer in one call: the rows, then the filter.
+
+    :func:`obstacle_rows`, :func:`self_pairs` and :func:`layer_filter`, the
+    same functions on the same numbers as the three calls one after the
+    other (so the same bits), without the arrays of each crossing into Python
+    and back. The self pairs' constants come packed, one row per pair; the
+    rows' outputs are written packed as well.
+
+    Args:
+        d: As :func:`obstacle_rows` (a scene of no pairs: size 0).
+        x: As :func:`obstacle_rows`.
+        t: As :func:`obstacle_rows`.
+        q0: As :func:`obstacle_rows`.
+        d2: As :func:`obstacle_rows`.
+        p0: As :func:`obstacle_rows`.
+        d_l: As :func:`obstacle_rows`.
+        link: As :func:`obstacle_rows`.
+        velocity: As :func:`obstacle_rows`.
+        obstacle_ids: As :func:`obstacle_rows`.
+        basis: As :func:`obstacle_rows` and :func:`self_pairs`.
+        d_influence: As :func:`obstacle_rows` and :func:`self_pairs` [m].
+        has_explicit: As :func:`obstacle_rows`.
+        explicit: As :func:`obstacle_rows`.
+        explicit_normal: As :func:`obstacle_rows`.
+        drift_offset: As :func:`obstacle_rows` [m/s].
+        ends: The capsules' ``[p0; p1]`` [m], (2m, 3).
+        pair_index: Per self pair ``(a, b, link_a, link_b, partner_id)``,
+            (P_s, 5); no rows: no self pairs this cycle.
+        pair_values: Per self pair ``(l2_a, l2_b, inv_l2_a, inv_l2_b,
+            radius_sum)``, (P_s, 5).
+        q: As :func:`layer_filter` [rad].
+        desired: As :func:`layer_filter` [rad/s].
+        previous: As :func:`layer_filter` [rad/s].
+        joints: As :func:`layer_filter`.
+        scalars: As :func:`layer_filter`.
+        gradient: Output: the rows' gradients [m/rad], (>= rows, n).
+        rows_values: Output: per row ``(d, drift)`` [m, m/s], (>= rows, 2).
+        rows_index: Output: per row ``(obstacle, capsule)``, (>= rows, 2).
+        capped: Output: whether each row sets the speed cap, (>= rows,).
+        out: Output: the command [rad/s], (n,).
+        result: Output: ``(d_self, cap, d_min, slack_max)``: the least self
+            distance [m] (``inf`` without self pairs) and
+            :func:`layer_filter`'s numbers.
+
+    Returns:
+        ``(rows, status, active)``: the rows written, then
+        :func:`layer_filter`'s status and active rows.
+    """
+    count = obstacle_rows(
+        d, x, t, q0, d2, p0, d_l, link, velocity, obstacle_ids, basis, d_influence,
+        has_explicit, explicit, explicit_normal, drift_offset, rows_values[:, 0],
+        gradient, rows_values[:, 1], rows_index[:, 0], rows_index[:, 1], capped,
+    )  # fmt: skip
+    d_self = math.inf
+    if pair_index.shape[0]:
+        written, d_self = self_pairs(
+            ends, pair_index[:, 0], pair_index[:, 1], pair_index[:, 2],
+            pair_index[:, 3], pair_values[:, 0], pair_values[:, 1],
+            pair_values[:, 2], pair_values[:, 3], pair_values[:, 4],
+            pair_index[:, 4], basis, d_influence, rows_values[count:, 0],
+            gradient[count:], rows_values[count:, 1], rows_index[count:, 0],
+            rows_index[count:, 1], capped[count:],
+        )  # fmt: skip
+        count += written
+    status, active, cap, d_min, slack_max = layer_filter(
+        q, desired, previous, rows_values[:count, 0], gradient[:count],
+        rows_values[:count, 1], capped[:count], joints, scalars, out,
+    )  # fmt: skip
+    result[0] = d_self
+    result[1] = cap
+    result[2] = d_min
+    result[3] = slack_max
+    return count, status, active

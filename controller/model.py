@@ -36,8 +36,10 @@ Per cycle
 ---------
 :meth:`RobotModel.update` calls ``pin.computeJointJacobians(model, data, q)``,
 which runs the forward kinematics pass itself (pinocchio documents that it
-"computes also the forward kinematics"), then ``updateFramePlacements`` and
-``updateGeometryPlacements``: one FK pass, no second ``forwardKinematics``.
+"computes also the forward kinematics"), then ``updateFramePlacements``: one
+FK pass, no second ``forwardKinematics``. ``updateGeometryPlacements`` runs
+only when :attr:`RobotModel.geometry_data` is read (coal's signed distance
+for a capsule axis inside a box).
 Everything else (TCP Jacobian, point Jacobians, capsule segments) reads those
 results; segments are computed once per update on first request.
 
@@ -50,6 +52,7 @@ as possible (figures: docs/performance.md, "Costs of the parts").
 
 from __future__ import annotations
 
+import math
 from functools import cached_property, lru_cache
 from typing import Final
 
@@ -262,8 +265,8 @@ class RobotModel:
         """The pinocchio data of :attr:`model`, filled by :meth:`update`."""
         self.geometry_model = geometry_model
         """One :class:`coal.Capsule` geometry object per description capsule."""
-        self.geometry_data = pin.GeometryData(geometry_model)
-        """Geometry placements (``oMg``), filled by :meth:`update`."""
+        self._geometry_data = pin.GeometryData(geometry_model)
+        self._geometry_generation = -1
         self._tcp_offset = tcp_offset
         self._n: int = int(model.nv)
         self._tool_id: int = model.getFrameId(TOOL_FRAME)
@@ -295,6 +298,10 @@ class RobotModel:
             point, 0.0, 1.0 / np.where(point, 1.0, self._capsule_l2)
         )
         self._identity4 = np.eye(4)
+        # The DH frames that carry capsules (None: the base, frame 0).
+        self._used_frame_ids: tuple[int | None, ...] = tuple(
+            None if k == 0 else self._dh_ids[k - 1] for k in self._used_links
+        )
         self.q_min: Vector = np.array(description.q_min)
         """Lower joint position limits [rad], shape (n,)."""
         self.q_max: Vector = np.array(description.q_max)
@@ -462,7 +469,8 @@ class RobotModel:
         """Run the kinematics for joint positions ``q``: one FK pass per cycle.
 
         ``computeJointJacobians`` (which includes the FK pass), then
-        ``updateFramePlacements`` and ``updateGeometryPlacements``.
+        ``updateFramePlacements``; the geometry placements only when asked
+        for (:attr:`geometry_data`).
 
         Args:
             q: Joint positions [rad], shape (n,).
@@ -471,20 +479,33 @@ class RobotModel:
             ValueError: If ``q`` does not have shape (n,) or is not finite.
         """
         angles = np.array(q, dtype=np.float64)
-        if angles.shape != (self._n,) or not np.all(np.isfinite(angles)):
+        # math.isfinite on the n floats: a numpy call per cycle costs more.
+        if angles.shape != (self._n,) or not all(map(math.isfinite, angles.tolist())):
             msg = f"q must be finite with shape ({self._n},), got {angles!r}"
             raise ValueError(msg)
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, angles)
         pin.updateFramePlacements(model, data)
-        pin.updateGeometryPlacements(
-            model, data, self.geometry_model, self.geometry_data
-        )
         tool = data.oMf[self._tool_id]
         self._p_tcp = tool.translation.copy()
         self._r_tcp = tool.rotation.copy()
         self._q = angles
         self.generation += 1
+
+    @property
+    def geometry_data(self) -> pin.GeometryData:
+        """Geometry placements (``oMg``) at the current ``q``.
+
+        ``updateGeometryPlacements`` runs on the first read after an
+        :meth:`update`, not in every cycle: only a capsule axis inside a box
+        (coal's signed distance) needs them.
+        """
+        if self._geometry_generation != self.generation:
+            pin.updateGeometryPlacements(
+                self.model, self.data, self.geometry_model, self._geometry_data
+            )
+            self._geometry_generation = self.generation
+        return self._geometry_data
 
     def tcp_position(self) -> Vector:
         """Position ``P`` of the TCP in the base frame [m], shape (3,) (a copy)."""
@@ -597,10 +618,10 @@ class RobotModel:
         """
         if self._segments is not None and self._segments_generation == self.generation:
             return self._segments
-        placements = self.data.oMf.tolist()
+        placements = self.data.oMf
         frames = [
-            self._identity4 if k == 0 else placements[self._dh_ids[k - 1]].homogeneous
-            for k in self._used_links
+            self._identity4 if i is None else placements[i].homogeneous
+            for i in self._used_frame_ids
         ]
         # (2m, 4L) @ (4L, 3): row r is endpoint r in base coordinates (the
         # frames' homogeneous last rows are not needed).

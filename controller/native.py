@@ -46,6 +46,8 @@ __all__ = [
     "clik_step",
     "digest_path",
     "gram_solve",
+    "guard_clamp",
+    "layer_cycle",
     "layer_filter",
     "layer_problem",
     "load",
@@ -70,6 +72,8 @@ EXPORTS: Final = (
     "layer_problem",
     "box_qp",
     "layer_filter",
+    "guard_clamp",
+    "layer_cycle",
 )
 """The kernels Python calls (the rest are inlined into them)."""
 _SOURCES: Final = ("kernels.py", "kernel_codes.py")
@@ -121,6 +125,8 @@ class Kernels:
     layer_problem: Callable[..., int]
     box_qp: Callable[..., int]
     layer_filter: Callable[..., tuple[int, int, float, float, float]]
+    guard_clamp: Callable[..., int]
+    layer_cycle: Callable[..., tuple[int, int, int]]
 
 
 def _kernels(module: ModuleType, backend: Backend, reason: str) -> Kernels:
@@ -188,3 +194,5 @@ self_pairs: Final = _LOADED.self_pairs
 layer_problem: Final = _LOADED.layer_problem
 box_qp: Final = _LOADED.box_qp
 layer_filter: Final = _LOADED.layer_filter
+guard_clamp: Final = _LOADED.guard_clamp
+layer_cycle: Final = _LOADED.layer_cycle

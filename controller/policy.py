@@ -62,12 +62,7 @@ import numpy.typing as npt
 from controller.arrays import Matrix, Vector
 from controller.command_guard import CommandGuard, GuardVerdict
 from controller.loop import ControlStep
-from controller.safety import (
-    PairRows,
-    SafetyLayer,
-    SafetyResult,
-    layer_rows,
-)
+from controller.safety import PairRows, SafetyLayer, SafetyResult
 from controller.self_collision import SelfCollision
 from controller.strategies.base import StepResult, TaskReference
 from protocol.wire.obstacles import Obstacle, Shape
@@ -754,16 +749,19 @@ class CyclePolicy:
             # While stale, the inflated surfaces approach at the inflation's rate.
             inflating = stale and age_s is not None and age_s < p.stale_horizon_s
             own = self._self_pairs_due(d_i, dt)
-            rows, d_self = layer_rows(
+            hold = stale or self.blocked.blocked
+            # The rows and the filter in one compiled call (layer_rows, then
+            # filter: the same numbers).
+            safe, rows, d_self = layer.filter_scene(
+                q,
+                self._zero if hold else desired,
+                previous,
                 scene,
-                d_i,
                 own,
                 drift_offset=-p.stale_speed_bound if inflating else 0.0,
             )
             if own is not None:
                 self._measured_self(d_self, d_i)
-            hold = stale or self.blocked.blocked
-            safe = layer.filter(q, self._zero if hold else desired, previous, rows)
             command = safe.qd
         else:
             command = desired

@@ -192,6 +192,46 @@ _ACTIVE_TOL: Final = 1e-9
 _CHECK_TOL: Final = 1e-9
 """A hard-QP solution violating a damper by more than this is not trusted."""
 
+_NO_BASIS: Final = np.zeros((12, 0))
+"""The point-rate basis where there are no rows (never read)."""
+_NO_OBSTACLE_PAIRS: Final = (
+    np.zeros(0), np.zeros(0), np.zeros(0), np.zeros((0, 3)), np.zeros((0, 3)),
+    np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, dtype=np.intp),
+    np.zeros((0, 3)), np.zeros(0, dtype=np.intp),
+    False, np.zeros(0, dtype=np.bool_), np.zeros((0, 3)),
+)  # fmt: skip
+"""``kernels.layer_cycle``'s scene arguments for a scene of no pairs (less the
+basis, ``d_influence`` and the drift offset)."""
+_NO_SELF_PAIRS: Final = (
+    np.zeros((0, 3)),
+    np.zeros((0, 5), dtype=np.intp),
+    np.zeros((0, 5)),
+)
+"""``kernels.layer_cycle``'s self-pair arguments for a cycle without them."""
+
+
+class _RowBuffers(NamedTuple):
+    """:meth:`SafetyLayer.filter_scene`'s outputs, kept from cycle to cycle."""
+
+    gradient: Matrix
+    values: Matrix
+    """Per row ``(d, drift)``."""
+    ids: IndexArray
+    """Per row ``(obstacle, capsule)``."""
+    capped: BoolArray
+    result: Vector
+    """``(d_self, cap, d_min, slack_max)``."""
+
+    @classmethod
+    def of(cls, rows: int, n: int) -> _RowBuffers:
+        return cls(
+            np.zeros((rows, n)),
+            np.zeros((rows, 2)),
+            np.zeros((rows, 2), dtype=np.intp),
+            np.zeros(rows, dtype=np.bool_),
+            np.zeros(4),
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class SafetyParams:
@@ -635,6 +675,7 @@ class SafetyLayer:
             "cap_horizon_s": self.cap_horizon_s,
         }
         self._scalars: Vector = np.array([scalars[k] for k in kernel_codes.SCALARS])
+        self._rows_buffers = _RowBuffers.of(16, self.n)
         self.cycles = 0
         self.modified_cycles = 0
         self.infeasible_cycles = 0
@@ -759,6 +800,110 @@ class SafetyLayer:
             q_now, desired, previous, rows.d, rows.gradient, rows.drift,
             rows.capped, self._joints, self._scalars, qd,
         )  # fmt: skip
+        return self._outcome(
+            status, qd, active, cap, d_min, slack_max, q_now, desired, previous, rows
+        )
+
+    def filter_scene(  # noqa: PLR0917 (the cycle's inputs, as filter takes them)
+        self,
+        q: npt.ArrayLike,
+        qd_desired: npt.ArrayLike,
+        qd_previous: npt.ArrayLike,
+        scene: DistanceScene,
+        own: SelfCollision | None = None,
+        drift_offset: float = 0.0,
+    ) -> tuple[SafetyResult, PairRows, float]:
+        """:func:`layer_rows` and :meth:`filter` of one cycle, in one compiled call.
+
+        The same numbers, to the bit, as ``rows, d_self = layer_rows(scene,
+        self.d_influence, own, drift_offset=drift_offset)`` followed by
+        ``self.filter(q, qd_desired, qd_previous, rows)``
+        (``kernels.layer_cycle``): the controller's cycle, without the rows'
+        arrays crossing into Python between the two.
+
+        Args:
+            q: As :meth:`filter` [rad].
+            qd_desired: As :meth:`filter` [rad/s].
+            qd_previous: As :meth:`filter` [rad/s].
+            scene: The obstacle scene at the model's current ``q``.
+            own: The arm's self pairs, measured this cycle (None: none).
+            drift_offset: As :func:`layer_rows`.
+
+        Returns:
+            The result, the rows (views of buffers this layer reuses: valid
+            until its next call of this method) and the least self-pair
+            distance [m] (``inf`` without ``own`` or without pairs).
+
+        Raises:
+            ValueError: On a shape mismatch or a non-finite input.
+            StaleSceneError: If the model moved on since the scene was computed.
+        """
+        model = scene.model
+        if model.generation != scene.generation:
+            raise StaleSceneError(scene.generation, model.generation)
+        self.cycles += 1
+        q_now = np.asarray(q, dtype=np.float64)
+        desired = np.asarray(qd_desired, dtype=np.float64)
+        previous = np.asarray(qd_previous, dtype=np.float64)
+        n = self.n
+        if q_now.shape != (n,) or desired.shape != (n,) or previous.shape != (n,):
+            msg = f"q, qd_desired, qd_previous must be ({n},)"
+            raise ValueError(msg)
+        pairs = own.constants if own is not None else None
+        with_self = pairs is not None and pairs.a.size > 0
+        size = scene.d.size + (pairs.a.size if pairs is not None else 0)
+        buffers = self._rows_buffers
+        if buffers[0].shape[0] < size or buffers[0].shape[1] != model.n:
+            buffers = self._rows_buffers = _RowBuffers.of(max(size, 16), model.n)
+        basis = model.point_rate_basis() if size else _NO_BASIS
+        if scene.d.size:
+            seg = scene.segments
+            explicit, normals = scene.explicit_normals()
+            obstacle_pairs = (
+                scene.d, scene.x, scene.t, scene.reference_points,
+                scene.reference_axes, seg.p0, seg.d_l, seg.link,
+                scene.obstacle_velocity, scene.obstacle_ids, basis,
+                self.d_influence, explicit.size > 0, explicit, normals, drift_offset,
+            )  # fmt: skip
+        else:
+            obstacle_pairs = (*_NO_OBSTACLE_PAIRS[:10], basis, self.d_influence,
+                              *_NO_OBSTACLE_PAIRS[10:], drift_offset)  # fmt: skip
+        if with_self:
+            assert pairs is not None
+            ends = model.capsule_segments().ends
+            self_pairs = (ends, pairs.packed_index, pairs.packed_values)
+        else:
+            self_pairs = _NO_SELF_PAIRS
+        gradient, values, ids, capped, result = buffers
+        qd: Vector = np.empty(n)
+        count, status, active = native.layer_cycle(
+            *obstacle_pairs, *self_pairs, q_now, desired, previous, self._joints,
+            self._scalars, gradient, values, ids, capped, qd, result,
+        )  # fmt: skip
+        d_self, cap, d_min, slack_max = result.tolist()
+        rows = PairRows(
+            values[:count, 0], gradient[:count], values[:count, 1],
+            ids[:count, 0], ids[:count, 1], capped[:count],
+        )  # fmt: skip
+        safe = self._outcome(
+            status, qd, active, cap, d_min, slack_max, q_now, desired, previous, rows
+        )
+        return safe, rows, d_self
+
+    def _outcome(  # noqa: PLR0917 (the kernel's results, positional as they come)
+        self,
+        status: int,
+        qd: Vector,
+        active: int,
+        cap: float,
+        d_min: float,
+        slack_max: float,
+        q_now: Vector,
+        desired: Vector,
+        previous: Vector,
+        rows: PairRows,
+    ) -> SafetyResult:
+        """The counts and the result of a cycle whose filter status is ``status``."""
         if cap < self._cap_top:
             self.capped_cycles += 1
         if status == kernel_codes.FILTER_UNCHANGED:

@@ -480,6 +480,11 @@ class PairConstants(NamedTuple):
             inverses (0 for a point) [1/m^2], shape (P,).
         radius_sum: ``R_1 + R_2`` [m]; radius_b: ``R_2`` [m], shape (P,).
         partner_ids: :func:`self_obstacle_id` of ``b``, shape (P,).
+        packed_index: ``(a, b, link_a, link_b, partner_ids)`` per pair, (P, 5);
+        packed_values: ``(l2_a, l2_b, inv_l2_a, inv_l2_b, radius_sum)`` per
+            pair, (P, 5): the same numbers as two arrays, for the compiled
+            layer cycle (``kernels.layer_cycle``), where each array crossing
+            into compiled code costs about as much as a small product.
     """
 
     a: IndexArray
@@ -494,6 +499,8 @@ class PairConstants(NamedTuple):
     radius_sum: Vector
     radius_b: Vector
     partner_ids: IndexArray
+    packed_index: IndexArray
+    packed_values: Matrix
 
     @classmethod
     def build(cls, model: RobotModel, a: IndexArray, b: IndexArray) -> PairConstants:
@@ -511,21 +518,30 @@ class PairConstants(NamedTuple):
         select[4] = select[0] - select[1]
         l2, inv_l2 = model.capsule_l2, model.capsule_inv_l2
         radius = model.capsule_radii
+        link_a, link_b = model.capsule_links[a], model.capsule_links[b]
+        radius_sum = radius[a] + radius[b]
+        partner_ids = np.array(
+            [self_obstacle_id(int(i)) for i in b.tolist()], dtype=np.intp
+        )
         return cls(
             a=a,
             b=b,
-            link_a=model.capsule_links[a],
-            link_b=model.capsule_links[b],
+            link_a=link_a,
+            link_b=link_b,
             select=select.reshape(5 * count, 2 * m),
             l2_a=l2[a],
             l2_b=l2[b],
             inv_l2_a=inv_l2[a],
             inv_l2_b=inv_l2[b],
-            radius_sum=radius[a] + radius[b],
+            radius_sum=radius_sum,
             radius_b=radius[b],
-            partner_ids=np.array(
-                [self_obstacle_id(int(i)) for i in b.tolist()], dtype=np.intp
-            ),
+            partner_ids=partner_ids,
+            packed_index=np.stack([a, b, link_a, link_b, partner_ids], axis=1)
+            .astype(np.intp)
+            .reshape(count, 5),
+            packed_values=np.stack(
+                [l2[a], l2[b], inv_l2[a], inv_l2[b], radius_sum], axis=1
+            ).reshape(count, 5),
         )
 
 

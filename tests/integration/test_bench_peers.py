@@ -52,3 +52,31 @@ def test_swerve_entries_run_and_are_judged(tmp_path: Path) -> None:
         assert row["min_obstacle_distance_mm"] > 20.0
         assert row["tracking_max_mm"] < 150.0
     assert "x swerve" in done.stdout
+
+
+def test_the_instruction_count_runs_its_cycles_and_needs_valgrind(
+    tmp_path: Path,
+) -> None:
+    script = str(ROOT / "tests" / "bench" / "bench_instructions.py")
+    # The counted child alone (what valgrind runs), a few cycles of each kind.
+    for extra in ((), ("--account",)):
+        done = subprocess.run(
+            [sys.executable, script, "--inner", "--steps", "20", *extra],
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=120,
+        )
+        assert done.returncode == 0, done.stderr
+    # Without valgrind on the PATH: a clear error, nothing written.
+    done = subprocess.run(
+        [sys.executable, script, "--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        check=False,
+        timeout=120,
+        env={"PATH": str(tmp_path)},
+    )
+    assert done.returncode == 2
+    assert "valgrind not found" in done.stderr
+    assert not (tmp_path / "instructions.json").exists()

@@ -23,6 +23,7 @@ import argparse
 import sys
 from importlib import metadata
 from pathlib import Path
+from typing import Final
 
 import numpy as np
 
@@ -54,6 +55,64 @@ from tests.bench.peers.scenario import (
     Scenario,
 )
 
+POLE: Final = Obstacle(
+    2,
+    Shape.CAPSULE,
+    tuple((POLE_BOTTOM + POLE_TOP) / 2),
+    size=(POLE_RADIUS, float(np.linalg.norm(POLE_TOP - POLE_BOTTOM)) / 2),
+)
+"""The scenario's static capsule pole, as the feed would send it."""
+
+
+def build_policy(
+    strategy: str = "clik_repulsive", self_pairs: str = "default"
+) -> tuple[CyclePolicy, RobotModel, SelfCollision]:
+    """swerve's cycle as the controller builds it for the scenario's UR5e.
+
+    Args:
+        strategy: A registered strategy (mode I).
+        self_pairs: ``default`` (the controller's selection), ``all`` or
+            ``none``.
+
+    Returns:
+        The policy (prepared, at rest), its model (at ``Q0``) and self pairs.
+    """
+    model = RobotModel.from_description(ROBOT)
+    model.update(Q0)
+    if self_pairs == "none":
+        self_collision = SelfCollision(model, ())
+    else:
+        settings = SelectionSettings(never_within=None) if self_pairs == "all" else None
+        self_collision = SelfCollision.for_model(model, q_start=Q0, settings=settings)
+    layer = SafetyLayer(
+        ROBOT.qd_max,
+        ROBOT.qdd_max,
+        ROBOT.q_min,
+        ROBOT.q_max,
+        DT,
+        SafetyParams(d_safe=D_SAFE, d_influence=D_INFLUENCE),
+    )
+    policy = CyclePolicy(
+        ControlStep(model, build_strategy(strategy, model, mode="I"), self_collision),
+        CommandGuard(ROBOT.qd_max, ROBOT.qdd_max, DT),
+        layer,
+    )
+    policy.prepare()
+    policy.reset(np.zeros(ROBOT.dof))
+    return policy, model, self_collision
+
+
+def inputs_at(
+    scenario: Scenario, t: float
+) -> tuple[TaskReference, tuple[Obstacle, ...]]:
+    """The task reference and the obstacles the loop would have at ``t`` [s]."""
+    p, v = scenario.target(t)
+    centre, velocity = scenario.sphere(t)
+    sphere = Obstacle(
+        1, Shape.SPHERE, tuple(centre), size=(SPHERE_RADIUS,), velocity=tuple(velocity)
+    )
+    return TaskReference(p, scenario.R0, v, np.zeros(3)), (sphere, POLE)
+
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
@@ -66,40 +125,8 @@ def main() -> int:
     parser.add_argument("--out", type=Path, required=True)
     ns = parser.parse_args()
     args = EntryArgs(ns.steps, ns.warmup, ns.self_pairs != "none", ns.out)
-    model = RobotModel.from_description(ROBOT)
-    model.update(Q0)
-    if ns.self_pairs == "none":
-        self_collision = SelfCollision(model, ())
-    else:
-        settings = (
-            SelectionSettings(never_within=None) if ns.self_pairs == "all" else None
-        )
-        self_collision = SelfCollision.for_model(model, q_start=Q0, settings=settings)
-    layer = SafetyLayer(
-        ROBOT.qd_max,
-        ROBOT.qdd_max,
-        ROBOT.q_min,
-        ROBOT.q_max,
-        DT,
-        SafetyParams(d_safe=D_SAFE, d_influence=D_INFLUENCE),
-    )
-    policy = CyclePolicy(
-        ControlStep(
-            model, build_strategy(ns.strategy, model, mode="I"), self_collision
-        ),
-        CommandGuard(ROBOT.qd_max, ROBOT.qdd_max, DT),
-        layer,
-    )
-    policy.prepare()
-    policy.reset(np.zeros(ROBOT.dof))
+    policy, model, self_collision = build_policy(ns.strategy, ns.self_pairs)
     scenario = Scenario.at_start()
-    pole = Obstacle(
-        2,
-        Shape.CAPSULE,
-        tuple((POLE_BOTTOM + POLE_TOP) / 2),
-        size=(POLE_RADIUS, float(np.linalg.norm(POLE_TOP - POLE_BOTTOM)) / 2),
-    )
-    no_rotation = np.zeros(3)
     references: list[TaskReference] = []
     scenes: list[tuple[Obstacle, ...]] = []
     measured = np.zeros(ROBOT.dof)
@@ -111,21 +138,9 @@ def main() -> int:
         # controller runs after the command is sent: diagnostics, not timed.
         if decided:
             policy.account(decided.pop())
-        p, v = scenario.target(t)
-        centre, velocity = scenario.sphere(t)
-        references[:] = [TaskReference(p, scenario.R0, v, no_rotation)]
-        scenes[:] = [
-            (
-                Obstacle(
-                    1,
-                    Shape.SPHERE,
-                    tuple(centre),
-                    size=(SPHERE_RADIUS,),
-                    velocity=tuple(velocity),
-                ),
-                pole,
-            )
-        ]
+        reference, obstacles = inputs_at(scenario, t)
+        references[:] = [reference]
+        scenes[:] = [obstacles]
 
     def step(q: np.ndarray) -> np.ndarray:
         nonlocal measured

@@ -158,3 +158,13 @@ def test_the_speed_sum_bound_is_the_previous_speeds_and_one_change_each() -> Non
     assert guard.speed_sum_bound() == pytest.approx(3.5 + 0.18)
     guard([1.02, -2.0, 0.5])
     assert guard.speed_sum_bound() == pytest.approx(3.52 + 0.18)
+
+
+@pytest.mark.parametrize("shape", [(1, 6), (6, 1), (5,), ()])
+def test_a_command_of_another_shape_is_refused(shape: tuple[int, ...]) -> None:
+    guard = _guard()
+    guard.reset(np.full(6, 0.01))
+    out, verdict = guard(np.full(shape, 0.02))
+    assert verdict is GuardVerdict.BLOCKED and guard.blocked == 1
+    np.testing.assert_array_equal(out, np.zeros(6))
+    np.testing.assert_array_equal(guard.previous, np.full(6, 0.01))

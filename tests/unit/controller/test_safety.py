@@ -17,12 +17,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from controller.command_guard import CommandGuard, GuardVerdict
-from controller.geometry import SceneBuilder, compute_scene
+from controller.geometry import SceneBuilder, StaleSceneError, compute_scene
 from controller.model import RobotModel
 from controller.safety import (
     PairRows,
     SafetyLayer,
     SafetyParams,
+    layer_rows,
     rows_from_scene,
     rows_from_self,
     stack,
@@ -723,3 +724,76 @@ def test_the_cap_looks_the_watchdog_window_ahead_of_closing_pairs_only() -> None
         "cap_distance": layer.params.cap_distance,
         "cap_top": math.pi,
     }
+
+
+def _layer_counts(layer: SafetyLayer) -> tuple[float, ...]:
+    return (
+        layer.cycles, layer.capped_cycles, layer.modified_cycles,
+        layer.solver_fallbacks, layer.infeasible_cycles, layer.infeasible_episodes,
+        layer.slack_max,
+    )  # fmt: skip
+
+
+@given(
+    _situation(),
+    st.sampled_from(["none", "self", "boxes"]),
+    st.sampled_from([0.0, -0.25]),
+)
+def test_the_layer_cycle_in_one_call_is_the_rows_then_the_filter_to_the_bit(
+    situation: tuple[str, Array, list[Obstacle], Array, Array],
+    extra: str,
+    drift_offset: float,
+) -> None:
+    name, q, obstacles, desired, prev = situation
+    desc = get_description(name)
+    model = _model(name)
+    model.update(q)
+    if extra == "boxes":  # explicit normals (and an empty self set)
+        centre = model.capsule_segments().p1[-1] + np.array([0.0, 0.0, 0.12])
+        obstacles = [
+            *obstacles,
+            Obstacle(9, Shape.BOX, _vec3(centre), size=(0.05, 0.04, 0.03)),
+        ]
+    scene = SceneBuilder(model)(obstacles)
+    own = _self_collision(name) if extra == "self" else None
+    one, two = _layer(desc), _layer(desc)
+    for _ in range(2):  # the second call reuses the first one's buffers
+        rows, d_self = layer_rows(
+            scene, two.d_influence, own, drift_offset=drift_offset
+        )
+        want = two.filter(q, desired, prev, rows)
+        got, got_rows, got_d_self = one.filter_scene(
+            q, desired, prev, scene, own, drift_offset
+        )
+        np.testing.assert_array_equal(got.qd, want.qd)
+        assert got[1:] == want[1:]  # the flags, counts and numbers
+        assert got_d_self == d_self or (math.isinf(got_d_self) and math.isinf(d_self))
+        for a, b in zip(got_rows, rows, strict=True):
+            np.testing.assert_array_equal(a, b)
+        assert _layer_counts(one) == _layer_counts(two)
+
+
+def test_the_layer_cycle_grows_its_buffers_and_refuses_a_stale_scene() -> None:
+    model = _model("ur5e")
+    model.update(np.array(UR5E.home_q))
+    seg = model.capsule_segments()
+    crowd = [
+        Obstacle(
+            i, Shape.SPHERE, _vec3(seg.p1[i % len(seg.radius)] + 0.1), size=(0.05,)
+        )
+        for i in range(6)
+    ]
+    scene = SceneBuilder(model)(crowd)
+    layer = _layer(UR5E)
+    own = _self_collision("ur5e")
+    _, rows, _ = layer.filter_scene(model.q, np.zeros(6), np.zeros(6), scene, own)
+    want, _ = layer_rows(scene, layer.d_influence, own)
+    assert scene.d.size > 16 and rows.d.size == want.d.size
+    np.testing.assert_array_equal(rows.gradient, want.gradient)
+    model.update(np.array(UR5E.home_q) + 0.01)
+    with pytest.raises(StaleSceneError):
+        layer.filter_scene(model.q, np.zeros(6), np.zeros(6), scene, own)
+    with pytest.raises(ValueError, match="must be"):
+        layer.filter_scene(
+            np.zeros(5), np.zeros(6), np.zeros(6), SceneBuilder(model)([])
+        )
