@@ -210,6 +210,25 @@ _NO_SELF_PAIRS: Final = (
 """``kernels.layer_cycle``'s self-pair arguments for a cycle without them."""
 
 
+def _obstacle_row_inputs(
+    scene: DistanceScene, basis: Matrix, d_influence: float, drift_offset: float
+) -> tuple[object, ...]:
+    """The inputs of ``kernels.obstacle_rows`` for ``scene``, in its order.
+
+    A scene of no pairs gets empty arrays (it places no segments).
+    """
+    if not scene.d.size:
+        empty = _NO_OBSTACLE_PAIRS
+        return (*empty[:10], basis, d_influence, *empty[10:], drift_offset)
+    seg = scene.segments
+    explicit, normals = scene.explicit_normals()
+    return (
+        scene.d, scene.x, scene.t, scene.reference_points, scene.reference_axes,
+        seg.p0, seg.d_l, seg.link, scene.obstacle_velocity, scene.obstacle_ids,
+        basis, d_influence, explicit.size > 0, explicit, normals, drift_offset,
+    )  # fmt: skip
+
+
 class _RowBuffers(NamedTuple):
     """:meth:`SafetyLayer.filter_scene`'s outputs, kept from cycle to cycle."""
 
@@ -416,12 +435,8 @@ def layer_rows(
     basis = model.point_rate_basis()
     count = 0
     if scene.d.size:
-        seg = scene.segments
-        explicit, normals = scene.explicit_normals()
         count = native.obstacle_rows(
-            scene.d, scene.x, scene.t, scene.reference_points, scene.reference_axes,
-            seg.p0, seg.d_l, seg.link, scene.obstacle_velocity, scene.obstacle_ids,
-            basis, d_influence, explicit.size > 0, explicit, normals, drift_offset,
+            *_obstacle_row_inputs(scene, basis, d_influence, drift_offset),
             d, gradient, drift, obstacle, capsule, capped,
         )  # fmt: skip
     d_self = math.inf
@@ -850,30 +865,19 @@ class SafetyLayer:
             msg = f"q, qd_desired, qd_previous must be ({n},)"
             raise ValueError(msg)
         pairs = own.constants if own is not None else None
-        with_self = pairs is not None and pairs.a.size > 0
         size = scene.d.size + (pairs.a.size if pairs is not None else 0)
         buffers = self._rows_buffers
         if buffers[0].shape[0] < size or buffers[0].shape[1] != model.n:
             buffers = self._rows_buffers = _RowBuffers.of(max(size, 16), model.n)
         basis = model.point_rate_basis() if size else _NO_BASIS
-        if scene.d.size:
-            seg = scene.segments
-            explicit, normals = scene.explicit_normals()
-            obstacle_pairs = (
-                scene.d, scene.x, scene.t, scene.reference_points,
-                scene.reference_axes, seg.p0, seg.d_l, seg.link,
-                scene.obstacle_velocity, scene.obstacle_ids, basis,
-                self.d_influence, explicit.size > 0, explicit, normals, drift_offset,
-            )  # fmt: skip
-        else:
-            obstacle_pairs = (*_NO_OBSTACLE_PAIRS[:10], basis, self.d_influence,
-                              *_NO_OBSTACLE_PAIRS[10:], drift_offset)  # fmt: skip
-        if with_self:
-            assert pairs is not None
-            ends = model.capsule_segments().ends
-            self_pairs = (ends, pairs.packed_index, pairs.packed_values)
-        else:
-            self_pairs = _NO_SELF_PAIRS
+        obstacle_pairs = _obstacle_row_inputs(
+            scene, basis, self.d_influence, drift_offset
+        )
+        self_pairs = (
+            (model.capsule_segments().ends, pairs.packed_index, pairs.packed_values)
+            if pairs is not None and pairs.a.size
+            else _NO_SELF_PAIRS
+        )
         gradient, values, ids, capped, result = buffers
         qd: Vector = np.empty(n)
         count, status, active = native.layer_cycle(

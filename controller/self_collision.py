@@ -536,12 +536,12 @@ class PairConstants(NamedTuple):
             radius_sum=radius_sum,
             radius_b=radius[b],
             partner_ids=partner_ids,
-            packed_index=np.stack([a, b, link_a, link_b, partner_ids], axis=1)
-            .astype(np.intp)
-            .reshape(count, 5),
+            packed_index=np.stack([a, b, link_a, link_b, partner_ids], axis=1).astype(
+                np.intp
+            ),
             packed_values=np.stack(
                 [l2[a], l2[b], inv_l2[a], inv_l2[b], radius_sum], axis=1
-            ).reshape(count, 5),
+            ),
         )
 
 
