@@ -55,9 +55,9 @@ Per obstacle shape
   obstacle axis), Ericson's clamped solution (:func:`segment_segment_closest`);
   ``P_o`` is then the closest point on the obstacle's axis and the distance
   is as for spheres. Spheres and capsules of a scene take one compiled pass
-  (``controller.kernels.segment_pairs``), held by the unit tests to the
-  vectorised numpy forms ``_capsule_pairs`` and ``_sphere_pairs``
-  (docs/performance.md, "The hot path compiled").
+  (``controller.kernels.obstacle_pairs``, around ``segment_pairs``), held by
+  the unit tests to the vectorised numpy forms ``_capsule_pairs`` and
+  ``_sphere_pairs`` (docs/performance.md, "The hot path compiled").
 * **box**: the exact closest points of each link axis to the oriented box
   (``controller.kernels.box_pairs``: the squared distance along the axis is
   convex and piecewise quadratic, each piece minimised in closed form);
@@ -92,6 +92,7 @@ import pinocchio as pin
 from controller import native
 from controller.arrays import BoolArray, IndexArray, Matrix, Vector
 from controller.errors import ControllerError
+from controller.kernel_codes import SHAPE_BOX, SHAPE_CAPSULE, SHAPE_SPHERE
 from controller.model import CapsuleSegments, RobotModel
 from protocol.wire.obstacles import Obstacle, Shape
 
@@ -121,6 +122,14 @@ _TINY_DENOMINATOR: Final = 1e-30
 _BOX_CACHE_SIZE: Final = 256
 """Distinct box sizes kept as coal objects before the cache is reset."""
 _NO_EXPLICIT: Final = (np.zeros(0, dtype=np.bool_), np.zeros((0, 3)))
+_SHAPE_CODES: Final = {
+    Shape.SPHERE: SHAPE_SPHERE,
+    Shape.CAPSULE: SHAPE_CAPSULE,
+    Shape.BOX: SHAPE_BOX,
+}
+"""Column 0 of the kernels' obstacle rows (``kernel_codes.TABLE_COLUMNS``)."""
+_SIZE_PADDING: Final = ((), (0.0, 0.0), (0.0,), ())
+"""Zeros that bring a size tuple of each length (1-3) to three fields."""
 
 
 class SegmentCase(enum.IntEnum):
@@ -768,20 +777,11 @@ class DistanceScene(Sequence[DistancePair]):
 
 
 # ------------------------------------------------------------ building
-def _capsule_axis(o: Obstacle) -> tuple[float, float, float, float, float, float]:
-    """A capsule obstacle's axis as ``(q0, d2)`` [m], six floats.
-
-    The start ``centre - h k`` and the vector ``2 h k``, with ``k`` the third
-    column of its rotation (from the quaternion ``(x, y, z, w)``) and ``h``
-    its half length.
-    """
-    x, y, z = o.position
-    qx, qy, qz, qw = o.orientation
-    half = o.size[1]
-    kx = 2.0 * (qx * qz + qw * qy) * half
-    ky = 2.0 * (qy * qz - qw * qx) * half
-    kz = (1.0 - 2.0 * (qx * qx + qy * qy)) * half
-    return (x - kx, y - ky, z - kz, 2.0 * kx, 2.0 * ky, 2.0 * kz)
+def _rotation(orientation: tuple[float, ...]) -> Matrix:
+    """The rotation matrix (3, 3) of a unit quaternion ``(x, y, z, w)``."""
+    qx, qy, qz, qw = orientation
+    rotation: Matrix = pin.Quaternion(qw, qx, qy, qz).toRotationMatrix()
+    return rotation
 
 
 _Box = tuple[int, Vector, Matrix, Vector]
@@ -853,7 +853,7 @@ class SceneBuilder:
         r"""Distances of every capsule to every obstacle, without Jacobians.
 
         Call after ``model.update(q)``. Spheres and capsules take one
-        compiled pass (``controller.kernels.segment_pairs``: a sphere is an
+        compiled pass (``controller.kernels.obstacle_pairs``: a sphere is an
         axis of length 0), each box one more (``controller.kernels.box_pairs``),
         and coal measures only a link axis inside a box.
 
@@ -874,20 +874,24 @@ class SceneBuilder:
         seg = model.capsule_segments()
         m = seg.p0.shape[0]
         table = self._table(obstacles)
-        q0 = table.q0
-        boxes = table.boxes
-        if lead_s > 0.0 and table.moving:
-            q0 = q0 + lead_s * table.velocity
-            boxes = [
-                (j, centre + lead_s * table.velocity[j], rotation, half)
-                for j, centre, rotation, half in boxes
-            ]
+        lead = lead_s if lead_s > 0.0 and table.moving else 0.0
+        q0 = np.empty((count, 3))
         x = np.empty((count, m))
         t = np.empty((count, m))
         d_o = np.empty((count, m))
-        native.segment_pairs(
-            seg.p0, seg.d_l, seg.l2, seg.inv_l2, q0, table.d2, x, t, d_o
-        )
+        d = np.empty((count, m))
+        # The obstacles moved on by the lead, every pair's closest points and
+        # the clearances d = d_o - (r_capsule + rho), in one compiled call.
+        native.obstacle_pairs(
+            seg.p0, seg.d_l, seg.l2, seg.inv_l2, table.q0, table.d2,
+            table.velocity, lead, table.radius_sum, q0, x, t, d_o, d,
+        )  # fmt: skip
+        boxes = table.boxes
+        if lead > 0.0:
+            boxes = [
+                (j, centre + lead * table.velocity[j], rotation, half)
+                for j, centre, rotation, half in boxes
+            ]
         explicit: dict[int, tuple[Vector, Vector]] = {}
         inside: list[tuple[_Box, list[int]]] = []
         for box in boxes:
@@ -904,7 +908,8 @@ class SceneBuilder:
                 inside.append((box, np.flatnonzero(axis_inside).tolist()))
             for k in range(m):
                 explicit[j * m + k] = (normal[k], witness[k])
-        d = d_o - table.radius_sum
+            # box_pairs measured this row's d_o: its clearances again.
+            np.subtract(d_o[j], table.radius_sum[j], out=d[j])
         for box, links in inside:
             self._box_pairs(
                 obstacles[box[0]], box, seg, links, d=d, d_o=d_o, x=x, out=explicit
@@ -928,57 +933,59 @@ class SceneBuilder:
     def _table(self, obstacles: Sequence[Obstacle]) -> _ObstacleTable:
         """Every per-obstacle number, in arrays.
 
-        One pass over the dataclasses in plain Python builds a row per
-        obstacle (reference segment start and vector, velocity, speed,
-        radius about the segment, id), then one array holds them all: numpy
-        calls cost more than this arithmetic on a few obstacles. A box's
-        segment is its centre (its pairs are measured apart, with its
-        rotation and half extents). A tuple of
+        One pass over the dataclasses in plain Python copies each obstacle's
+        fields into a row, and one compiled pass
+        (``controller.kernels.obstacle_table``) turns the rows into the
+        reference segments (start and vector), velocities, speeds, radii
+        about the segment and ids. A box's segment is its centre (its pairs
+        are measured apart, with its rotation and half extents). A tuple of
         frozen obstacles that is the very object of the previous call (the
         loop re-using a scene until the feed sends the next) is not read
         again.
         """
         if obstacles is self._last_obstacles and self._last_table is not None:
             return self._last_table
-        rows = []
-        boxes = []
-        for j, o in enumerate(obstacles):
-            x, y, z = o.position
-            vx, vy, vz = o.velocity
-            speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-            shape = o.shape
-            if shape is Shape.CAPSULE:
-                ax, ay, az, bx, by, bz = _capsule_axis(o)
-                rows.append(
-                    (ax, ay, az, bx, by, bz, vx, vy, vz, speed, o.size[0], o.id)
-                )
-                continue
-            if shape is Shape.BOX:
-                qx, qy, qz, qw = o.orientation
-                boxes.append(
-                    (
-                        j,
-                        np.array([x, y, z]),
-                        pin.Quaternion(qw, qx, qy, qz).toRotationMatrix(),
-                        np.array(o.size, dtype=np.float64),
-                    )
-                )
-                rho = 0.0
-            else:
-                rho = o.size[0]
-            rows.append((x, y, z, 0.0, 0.0, 0.0, vx, vy, vz, speed, rho, o.id))
-        values = np.array(rows, dtype=np.float64)
-        rho_column = values[:, 10]
+        # One flat row per obstacle (kernel_codes.TABLE_COLUMNS), then one
+        # compiled pass: numpy calls cost more than the arithmetic on a few.
+        rows = [
+            (_SHAPE_CODES[o.shape], *o.position, *o.orientation, *o.velocity, o.id)
+            + o.size
+            + _SIZE_PADDING[len(o.size)]
+            for o in obstacles
+        ]
+        count = len(rows)
+        m = self._radii.shape[0]
+        q0 = np.empty((count, 3))
+        d2 = np.empty((count, 3))
+        velocity = np.empty((count, 3))
+        speed = np.empty(count)
+        rho = np.empty(count)
+        radius_sum = np.empty((count, m))
+        ids = np.empty(count, dtype=np.intp)
+        moving = native.obstacle_table(
+            np.array(rows, dtype=np.float64), self._radii,
+            q0, d2, velocity, speed, rho, radius_sum, ids,
+        )  # fmt: skip
+        boxes = [
+            (
+                j,
+                np.array(o.position, dtype=np.float64),
+                _rotation(o.orientation),
+                np.array(o.size, dtype=np.float64),
+            )
+            for j, o in enumerate(obstacles)
+            if o.shape is Shape.BOX
+        ]
         table = _ObstacleTable(
-            q0=values[:, 0:3],
-            d2=values[:, 3:6],
-            velocity=values[:, 6:9],
-            speed=values[:, 9],
-            rho=rho_column,
-            radius_sum=self._radii[None, :] + rho_column[:, None],
-            ids=values[:, 11].astype(np.intp),
+            q0=q0,
+            d2=d2,
+            velocity=velocity,
+            speed=speed,
+            rho=rho,
+            radius_sum=radius_sum,
+            ids=ids,
             boxes=boxes,
-            moving=bool(np.any(values[:, 9] > 0.0)),
+            moving=bool(moving),
         )
         if isinstance(obstacles, tuple):
             self._last_obstacles = obstacles

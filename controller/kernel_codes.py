@@ -23,6 +23,10 @@ __all__ = [
     "QP_INFEASIBLE",
     "QP_OK",
     "SCALARS",
+    "SHAPE_BOX",
+    "SHAPE_CAPSULE",
+    "SHAPE_SPHERE",
+    "TABLE_COLUMNS",
 ]
 
 QP_OK = 0
@@ -68,3 +72,17 @@ SCALARS = (
     "slack_weight", "cap_horizon_s",
 )  # fmt: skip
 """The entries of :func:`controller.kernels.layer_filter`'s ``scalars``, in order."""
+
+SHAPE_SPHERE = 0
+"""Column 0 of :func:`controller.kernels.obstacle_table`'s ``raw`` rows: a sphere."""
+SHAPE_CAPSULE = 1
+"""The same: a capsule (its axis is its local z)."""
+SHAPE_BOX = 2
+"""The same: a box (its pairs are measured apart: its segment is its centre)."""
+TABLE_COLUMNS = (
+    "shape", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "id",
+    "size_0", "size_1", "size_2",
+)  # fmt: skip
+"""The columns of :func:`controller.kernels.obstacle_table`'s ``raw`` rows, in
+order: shape code, centre [m], quaternion ``(x, y, z, w)``, velocity [m/s],
+feed id, and the shape's size fields [m] padded with zeros."""

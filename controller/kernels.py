@@ -56,19 +56,24 @@ from controller.kernel_codes import (
     QP_DEGENERATE,
     QP_INFEASIBLE,
     QP_OK,
+    SHAPE_BOX,
+    SHAPE_CAPSULE,
 )
 
 # The status codes and table layouts are controller.kernel_codes'.
 __all__ = [
     "box_pairs",
     "box_qp",
+    "capsule_ends",
     "clik_step",
     "gram_solve",
     "guard_clamp",
     "layer_cycle",
     "layer_filter",
     "layer_problem",
+    "obstacle_pairs",
     "obstacle_rows",
+    "obstacle_table",
     "segment_pairs",
     "self_pairs",
 ]
@@ -174,6 +179,158 @@ def segment_pairs(  # noqa: PLR0917 (compiled calls are positional)
             x[j, k] = s
             t[j, k] = tt
             d_o[j, k] = math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@numba.njit(
+    "void(float64[:, :], intp[:], float64[:, :], float64[:, :], float64[:, :])",
+    cache=True,
+    nogil=True,
+)
+def capsule_ends(
+    placements: np.ndarray,
+    frame: np.ndarray,
+    local: np.ndarray,
+    ends: np.ndarray,
+    d_l: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """Every capsule endpoint in the base frame, and the segment vectors.
+
+    The loop form of :meth:`controller.model.RobotModel.capsule_segments`:
+    endpoint ``r`` is ``R_f p_r + t_f`` of its frame ``f``.
+
+    Args:
+        placements: The frames' placements (F, 12): per frame its rotation
+            column by column (``R[i, c]`` at ``3 c + i``), then its
+            translation [m] (pinocchio's ``data.oMf`` as it lies in memory).
+        frame: Each endpoint's row of ``placements``, -1 for the base frame
+            (2m,): ``[p0; p1]`` order.
+        local: Each endpoint in its frame [m], (2m, 3).
+        ends: Written: the endpoints in the base frame [m], (2m, 3).
+        d_l: Written: ``p1 - p0`` per capsule [m], (m, 3).
+    """
+    for r in range(frame.shape[0]):
+        f = frame[r]
+        px, py, pz = local[r, 0], local[r, 1], local[r, 2]
+        if f < 0:
+            ends[r, 0], ends[r, 1], ends[r, 2] = px, py, pz
+            continue
+        for i in range(3):
+            ends[r, i] = (
+                placements[f, i] * px
+                + placements[f, 3 + i] * py
+                + placements[f, 6 + i] * pz
+                + placements[f, 9 + i]
+            )
+    m = d_l.shape[0]
+    for k in range(m):
+        for i in range(3):
+            d_l[k, i] = ends[m + k, i] - ends[k, i]
+
+
+@numba.njit(
+    "boolean(float64[:, :], float64[:], float64[:, :], float64[:, :], "
+    "float64[:, :], float64[:], float64[:], float64[:, :], intp[:])",
+    cache=True,
+    nogil=True,
+)
+def obstacle_table(  # noqa: PLR0917 (compiled calls are positional)
+    raw: np.ndarray,
+    radii: np.ndarray,
+    q0: np.ndarray,
+    d2: np.ndarray,
+    velocity: np.ndarray,
+    speed: np.ndarray,
+    rho: np.ndarray,
+    radius_sum: np.ndarray,
+    ids: np.ndarray,
+) -> bool:  # pragma: no cover - compiled
+    """The per-obstacle arrays of ``controller.geometry.SceneBuilder`` from raw rows.
+
+    A capsule's reference segment is its axis, from ``centre - h k`` along
+    ``2 h k`` (``k`` the third column of its rotation, ``h`` its half
+    length); a sphere's and a box's is its centre with no length. Radius
+    about the segment: the sphere's or capsule's radius, 0 for a box.
+
+    Args:
+        raw: One row per obstacle, columns
+            :data:`~controller.kernel_codes.TABLE_COLUMNS` (N, 15).
+        radii: The arm's capsule radii [m], (m,).
+        q0: Written: the segment starts [m], (N, 3).
+        d2: Written: the segment vectors [m], (N, 3).
+        velocity: Written: the velocities [m/s], (N, 3).
+        speed: Written: the speeds [m/s], (N,).
+        rho: Written: the radii about the segment [m], (N,).
+        radius_sum: Written: ``radii[k] + rho[j]`` [m], (N, m).
+        ids: Written: the feed ids, (N,).
+
+    Returns:
+        Whether any obstacle has a velocity.
+    """
+    moving = False
+    for j in range(raw.shape[0]):
+        shape = int(raw[j, 0])
+        x, y, z = raw[j, 1], raw[j, 2], raw[j, 3]
+        vx, vy, vz = raw[j, 8], raw[j, 9], raw[j, 10]
+        if shape == SHAPE_CAPSULE:
+            # k: the third column of the rotation of (qx, qy, qz, qw).
+            qx, qy, qz, qw = raw[j, 4], raw[j, 5], raw[j, 6], raw[j, 7]
+            half = raw[j, 13]
+            kx = 2.0 * (qx * qz + qw * qy) * half
+            ky = 2.0 * (qy * qz - qw * qx) * half
+            kz = (1.0 - 2.0 * (qx * qx + qy * qy)) * half
+            q0[j, 0], q0[j, 1], q0[j, 2] = x - kx, y - ky, z - kz
+            d2[j, 0], d2[j, 1], d2[j, 2] = 2.0 * kx, 2.0 * ky, 2.0 * kz
+        else:
+            q0[j, 0], q0[j, 1], q0[j, 2] = x, y, z
+            d2[j, 0], d2[j, 1], d2[j, 2] = 0.0, 0.0, 0.0
+        rho[j] = 0.0 if shape == SHAPE_BOX else raw[j, 12]
+        velocity[j, 0], velocity[j, 1], velocity[j, 2] = vx, vy, vz
+        speed[j] = math.sqrt(vx * vx + vy * vy + vz * vz)
+        moving = moving or speed[j] > 0.0
+        ids[j] = int(raw[j, 11])
+        for k in range(radii.shape[0]):
+            radius_sum[j, k] = radii[k] + rho[j]
+    return moving
+
+
+@numba.njit(
+    "void(float64[:, :], float64[:, :], float64[:], float64[:], float64[:, :], "
+    "float64[:, :], float64[:, :], float64, float64[:, :], float64[:, :], "
+    "float64[:, :], float64[:, :], float64[:, :], float64[:, :])",
+    cache=True,
+    nogil=True,
+)
+def obstacle_pairs(  # noqa: PLR0917 (compiled calls are positional)
+    p0: np.ndarray,
+    d_l: np.ndarray,
+    l2: np.ndarray,
+    inv_l2: np.ndarray,
+    q0: np.ndarray,
+    d2: np.ndarray,
+    velocity: np.ndarray,
+    lead_s: float,
+    radius_sum: np.ndarray,
+    q0_now: np.ndarray,
+    x: np.ndarray,
+    t: np.ndarray,
+    d_o: np.ndarray,
+    d: np.ndarray,
+) -> None:  # pragma: no cover - compiled
+    """:func:`segment_pairs` of the obstacles moved on by a lead, and the clearances.
+
+    ``q0_now = q0 + lead_s velocity`` (the segments where they are now: the
+    data's age ``lead_s`` [s]; orientation and length kept), then
+    :func:`segment_pairs` against them, then the surface clearance
+    ``d = d_o - radius_sum`` [m]. Shapes as :func:`segment_pairs` and
+    :func:`obstacle_table`; ``q0_now`` (N, 3) and ``d`` (N, m) are written.
+    """
+    for j in range(q0.shape[0]):
+        for i in range(3):
+            q0_now[j, i] = q0[j, i] + lead_s * velocity[j, i]
+    segment_pairs(p0, d_l, l2, inv_l2, q0_now, d2, x, t, d_o)
+    for j in range(d.shape[0]):
+        for k in range(d.shape[1]):
+            d[j, k] = d_o[j, k] - radius_sum[j, k]
 
 
 @numba.njit(cache=True, nogil=True)

@@ -44,10 +44,11 @@ Everything else (TCP Jacobian, point Jacobians, capsule segments) reads those
 results; segments are computed once per update on first request.
 
 Performance: ``capsule_segments`` is computed on the first call after an
-update (one read of each carrying DH frame, one product for all endpoints,
-then the products the distance code needs). Each Python access to a pinocchio
-object costs about as much as a small product, so the hot paths read as few
-as possible (figures: docs/performance.md, "Costs of the parts").
+update, by one compiled pass (``controller.kernels.capsule_ends``) over a view
+of pinocchio's frame placements in place (:func:`placement_view`). Each Python
+access to a pinocchio object costs about as much as a small product (a
+conversion, an allocation), so the hot paths read as few as possible (figures:
+docs/performance.md, "Costs of the parts").
 """
 
 from __future__ import annotations
@@ -61,10 +62,17 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from controller import native
 from controller.arrays import IndexArray, Matrix, Vector
 from protocol.world.robots import RobotDescription
 
-__all__ = ["BASE_FRAME", "TOOL_FRAME", "CapsuleSegments", "RobotModel"]
+__all__ = [
+    "BASE_FRAME",
+    "TOOL_FRAME",
+    "CapsuleSegments",
+    "RobotModel",
+    "placement_view",
+]
 
 TOOL_FRAME: Final = "tool0"
 """Name of the TCP frame (flange composed with the TCP offset)."""
@@ -111,12 +119,13 @@ class CapsuleSegments:
         inv_l2: Vector,
         radius: Vector,
         link: IndexArray,
+        d_l: Matrix | None = None,
     ) -> None:
         m = ends.shape[0] // 2
         self.ends = ends
         self.p0: Matrix = ends[:m]
         self.p1: Matrix = ends[m:]
-        self.d_l: Matrix = self.p1 - self.p0
+        self.d_l: Matrix = self.p1 - self.p0 if d_l is None else d_l
         self.l2 = l2
         self.inv_l2 = inv_l2
         self.radius = radius
@@ -237,6 +246,57 @@ def _point_rate_map() -> Matrix:
 _POINT_RATE_MAP: Final = _point_rate_map()
 
 
+_SE3_DOUBLES: Final = 12
+"""An ``SE3`` in pinocchio's memory: the rotation (9 doubles, column-major),
+then the translation (3), no padding."""
+_DOUBLE: Final = 8
+
+
+def placement_view(data: pin.Data) -> Matrix | None:
+    """Frame placements ``data.oMf`` of pinocchio, all of them as one live array.
+
+    pinocchio keeps the placements in one ``std::vector`` of ``SE3`` that it
+    never reallocates, and eigenpy hands out each one's ``rotation`` and
+    ``translation`` as views of that memory (they change in place on the next
+    ``updateFramePlacements``). One (F, 12) view of the whole vector (row
+    ``f``: frame ``f``'s rotation column by column, then its translation
+    [m]; read, never written) lets a compiled kernel read every frame per
+    cycle without a conversion per frame. The layout is checked, frame by frame,
+    against the addresses eigenpy reports: a build that lays them out
+    otherwise gets None (and the per-frame copies).
+
+    Args:
+        data: The pinocchio data whose ``oMf`` to view (kept alive by the
+            caller as long as the view is used).
+
+    Returns:
+        The view, or None if the placements do not lie as described.
+    """
+    frames = data.oMf
+    first = frames[0].rotation
+    if first.dtype != np.float64 or not first.flags.f_contiguous:
+        return None
+    base = int(first.__array_interface__["data"][0])
+    stride = _SE3_DOUBLES * _DOUBLE
+    for f in range(len(frames)):
+        rotation = frames[f].rotation
+        translation = frames[f].translation
+        if (
+            int(rotation.__array_interface__["data"][0]) != base + f * stride
+            or int(translation.__array_interface__["data"][0])
+            != base + f * stride + 9 * _DOUBLE
+            or not rotation.flags.f_contiguous
+            or translation.strides != (_DOUBLE,)
+        ):
+            return None
+    # Writeable only because numba's signatures take writeable arrays: the
+    # kernels read it, nothing writes to it.
+    view: Matrix = np.lib.stride_tricks.as_strided(
+        first, shape=(len(frames), _SE3_DOUBLES), strides=(stride, _DOUBLE)
+    )
+    return view
+
+
 class RobotModel:
     """Pinocchio kinematics and coal capsules of one arm, updated once per cycle.
 
@@ -302,6 +362,16 @@ class RobotModel:
         self._used_frame_ids: tuple[int | None, ...] = tuple(
             None if k == 0 else self._dh_ids[k - 1] for k in self._used_links
         )
+        # The compiled path: each endpoint's frame (its row of data.oMf, -1
+        # for the base) and its coordinates there, [p0; p1].
+        self._placements = placement_view(self.data)
+        self._end_frame = np.array(
+            [-1 if c.link == 0 else self._dh_ids[c.link - 1] for c in capsules] * 2,
+            dtype=np.intp,
+        )
+        self._end_local = np.array(
+            [c.p0 for c in capsules] + [c.p1 for c in capsules], dtype=np.float64
+        ).reshape(2 * m, 3)
         self.q_min: Vector = np.array(description.q_min)
         """Lower joint position limits [rad], shape (n,)."""
         self.q_max: Vector = np.array(description.q_max)
@@ -617,6 +687,24 @@ class RobotModel:
             indices (m,).
         """
         if self._segments is not None and self._segments_generation == self.generation:
+            return self._segments
+        if self._placements is not None:
+            # One compiled pass over pinocchio's placements, read in place.
+            m = self._capsule_radius.shape[0]
+            ends = np.empty((2 * m, 3))
+            d_l = np.empty((m, 3))
+            native.capsule_ends(
+                self._placements, self._end_frame, self._end_local, ends, d_l
+            )
+            self._segments = CapsuleSegments(
+                ends,
+                l2=self._capsule_l2,
+                inv_l2=self._capsule_inv_l2,
+                radius=self._capsule_radius,
+                link=self._capsule_link,
+                d_l=d_l,
+            )
+            self._segments_generation = self.generation
             return self._segments
         placements = self.data.oMf
         frames = [

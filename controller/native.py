@@ -43,6 +43,7 @@ __all__ = [
     "Kernels",
     "box_pairs",
     "box_qp",
+    "capsule_ends",
     "clik_step",
     "digest_path",
     "gram_solve",
@@ -52,7 +53,9 @@ __all__ = [
     "layer_problem",
     "load",
     "native_path",
+    "obstacle_pairs",
     "obstacle_rows",
+    "obstacle_table",
     "segment_pairs",
     "self_pairs",
     "source_digest",
@@ -74,6 +77,9 @@ EXPORTS: Final = (
     "layer_filter",
     "guard_clamp",
     "layer_cycle",
+    "capsule_ends",
+    "obstacle_table",
+    "obstacle_pairs",
 )
 """The kernels Python calls (the rest are inlined into them)."""
 _SOURCES: Final = ("kernels.py", "kernel_codes.py")
@@ -127,6 +133,9 @@ class Kernels:
     layer_filter: Callable[..., tuple[int, int, float, float, float]]
     guard_clamp: Callable[..., int]
     layer_cycle: Callable[..., tuple[int, int, int]]
+    capsule_ends: Callable[..., None]
+    obstacle_table: Callable[..., bool]
+    obstacle_pairs: Callable[..., None]
 
 
 def _kernels(module: ModuleType, backend: Backend, reason: str) -> Kernels:
@@ -196,3 +205,6 @@ box_qp: Final = _LOADED.box_qp
 layer_filter: Final = _LOADED.layer_filter
 guard_clamp: Final = _LOADED.guard_clamp
 layer_cycle: Final = _LOADED.layer_cycle
+capsule_ends: Final = _LOADED.capsule_ends
+obstacle_table: Final = _LOADED.obstacle_table
+obstacle_pairs: Final = _LOADED.obstacle_pairs

@@ -43,10 +43,26 @@ same paths in every run (with random hashes two runs differed by 2.5 %)."""
 _WARMUP = 50
 
 
-def _inner(strategy: str, steps: int, *, account: bool) -> None:
-    """The counted process: warm up, then ``steps`` cycles on precomputed inputs."""
-    import numpy as np  # noqa: PLC0415 (only in the counted child)
+def _inner(strategy: str, steps: int, prepared: int, *, account: bool) -> None:
+    """The counted process: warm up, then ``steps`` cycles on precomputed inputs.
 
+    Both runs of a pair build the inputs of ``prepared`` cycles (the counted
+    run's), so that building them (the obstacle messages, validated: about a
+    cycle's worth of instructions each) cancels out of the difference, and
+    both collect once after the warm-up and then run with the garbage
+    collector off, as the controller's loop does (it collects in the slack
+    after the send). A full collection in one run of a pair and not in the
+    other (the counted run's allocations crossing a threshold, or the
+    interpreter's exit) is millions of instructions, thousands per counted
+    cycle: with those, ``account`` (the same code on the same trajectory, to
+    the bit) counted 123,000 instructions in one tree and 212,000 in another.
+    """
+    import gc  # noqa: PLC0415 (only in the counted child)
+
+    import numpy as np  # noqa: PLC0415
+
+    from controller.strategies.base import TaskReference  # noqa: PLC0415
+    from protocol.wire.obstacles import Obstacle  # noqa: PLC0415
     from tests.bench.peers.entry_swerve import (  # noqa: PLC0415
         build_policy,
         inputs_at,
@@ -55,21 +71,33 @@ def _inner(strategy: str, steps: int, *, account: bool) -> None:
 
     policy, _, _ = build_policy(strategy)
     scenario = Scenario.at_start()
-    inputs = [inputs_at(scenario, k * DT) for k in range(_WARMUP + steps)]
+    inputs = [inputs_at(scenario, k * DT) for k in range(_WARMUP + prepared)]
     q = Q0.copy()
     measured = np.zeros(Q0.shape)
-    for k, (reference, obstacles) in enumerate(inputs):
-        decision = policy.decide(
-            q, measured, obstacles, age_s=0.0, reference=reference, dt=DT
-        )
-        # Warm-up cycles always account, so both runs start from one state.
-        if account or k < _WARMUP:
-            policy.account(decision)
-        measured = decision.qd
-        q = q + decision.qd * DT
+
+    def run(
+        cycles: list[tuple[TaskReference, tuple[Obstacle, ...]]], *, account: bool
+    ) -> None:
+        nonlocal q, measured
+        for reference, obstacles in cycles:
+            decision = policy.decide(
+                q, measured, obstacles, age_s=0.0, reference=reference, dt=DT
+            )
+            if account:
+                policy.account(decision)
+            measured = decision.qd
+            q = q + decision.qd * DT
+
+    # Warm-up cycles always account, so both runs start from one state.
+    run(inputs[:_WARMUP], account=True)
+    gc.collect()
+    gc.disable()
+    run(inputs[_WARMUP : _WARMUP + steps], account=account)
 
 
-def _count(strategy: str, steps: int, *, account: bool, valgrind: str) -> int:
+def _count(
+    strategy: str, steps: int, prepared: int, *, account: bool, valgrind: str
+) -> int:
     """Instructions of one child process under callgrind."""
     with tempfile.TemporaryDirectory() as tmp:
         command = [
@@ -83,6 +111,8 @@ def _count(strategy: str, steps: int, *, account: bool, valgrind: str) -> int:
             strategy,
             "--steps",
             str(steps),
+            "--prepared",
+            str(prepared),
             *(("--account",) if account else ()),
         ]
         done = subprocess.run(
@@ -107,13 +137,15 @@ def main(argv: list[str] | None = None) -> int:
         default="clik_repulsive",
         help="comma list of swerve strategies (default: clik_repulsive)",
     )
-    parser.add_argument("--steps", type=int, default=400, help="cycles counted")
+    parser.add_argument("--steps", type=int, default=4000, help="cycles counted")
     parser.add_argument("--out", type=Path, default=Path("bench-results"))
     parser.add_argument("--inner", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--account", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--prepared", type=int, default=None, help=argparse.SUPPRESS)
     ns = parser.parse_args(argv)
     if ns.inner:
-        _inner(ns.strategies, ns.steps, account=ns.account)
+        prepared = ns.steps if ns.prepared is None else ns.prepared
+        _inner(ns.strategies, ns.steps, prepared, account=ns.account)
         return 0
     from deploy.compare import code_revision  # noqa: PLC0415 (not in the child)
 
@@ -133,8 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         row: dict[str, object] = {"strategy": strategy, "steps": ns.steps}
         for label, account in (("decide", False), ("decide_and_account", True)):
             print(f"counting {strategy} {label} ...", flush=True)
-            base = _count(strategy, 0, account=account, valgrind=valgrind)
-            total = _count(strategy, ns.steps, account=account, valgrind=valgrind)
+            base = _count(strategy, 0, ns.steps, account=account, valgrind=valgrind)
+            total = _count(
+                strategy, ns.steps, ns.steps, account=account, valgrind=valgrind
+            )
             row[label] = round((total - base) / ns.steps)
         rows.append(row)
     print("\n| strategy | decide (instructions per cycle) | decide + account |")

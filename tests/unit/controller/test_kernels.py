@@ -13,6 +13,7 @@ import math
 from functools import lru_cache
 
 import numpy as np
+import pinocchio as pin
 import quadprog
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -464,6 +465,87 @@ def test_segment_pairs_match_the_numpy_forms(
         np.testing.assert_allclose(x[axes:], x_ref, rtol=0, atol=TOL)
         np.testing.assert_allclose(d_o[axes:], d_ref, rtol=0, atol=1e-9)
         assert np.all(t[axes:] == 0.0)
+
+
+def _raw_obstacles(rng: np.random.Generator, count: int) -> np.ndarray:
+    """Random rows of kernel_codes.TABLE_COLUMNS: every shape, some at rest."""
+    raw = np.zeros((count, len(kernel_codes.TABLE_COLUMNS)))
+    for j in range(count):
+        shape = int(rng.integers(0, 3))
+        quaternion = rng.normal(size=4)
+        size = rng.uniform(0.01, 0.3, 3)
+        if shape == kernel_codes.SHAPE_SPHERE:
+            size[1:] = 0.0
+        elif shape == kernel_codes.SHAPE_CAPSULE:
+            size[2] = 0.0
+        velocity = rng.normal(size=3) * rng.uniform(0.0, 1.0) * (j % 3 != 0)
+        raw[j] = (
+            shape, *rng.uniform(-1, 1, 3), *quaternion / np.linalg.norm(quaternion),
+            *velocity, 3 * j + 1, *size,
+        )  # fmt: skip
+    return raw
+
+
+@EXAMPLES
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6), st.integers(1, 9))
+def test_obstacle_table_places_every_shape(seed: int, count: int, links: int) -> None:
+    # A capsule's axis from centre - h k along 2 h k, k its rotation's third
+    # column; spheres and boxes a point at the centre; rho the radius (0 for a
+    # box); r_capsule + rho per pair; the speeds and whether any moves.
+    rng = np.random.default_rng(seed)
+    raw = _raw_obstacles(rng, count)
+    radii = rng.uniform(0.02, 0.1, links)
+    q0, d2, velocity = (np.full((count, 3), np.nan) for _ in range(3))
+    speed, rho = np.full(count, np.nan), np.full(count, np.nan)
+    radius_sum = np.full((count, links), np.nan)
+    ids = np.full(count, -1, dtype=np.intp)
+    moving = kernels.obstacle_table(
+        raw, radii, q0, d2, velocity, speed, rho, radius_sum, ids
+    )
+    for j, row in enumerate(raw):
+        shape, centre, (qx, qy, qz, qw) = int(row[0]), row[1:4], row[4:8]
+        if shape == kernel_codes.SHAPE_CAPSULE:
+            axis = pin.Quaternion(qw, qx, qy, qz).toRotationMatrix()[:, 2]
+            np.testing.assert_allclose(q0[j], centre - row[13] * axis, atol=TOL)
+            np.testing.assert_allclose(d2[j], 2.0 * row[13] * axis, atol=TOL)
+        else:
+            np.testing.assert_array_equal(q0[j], centre)
+            np.testing.assert_array_equal(d2[j], 0.0)
+        assert rho[j] == (0.0 if shape == kernel_codes.SHAPE_BOX else row[12])
+        np.testing.assert_array_equal(velocity[j], row[8:11])
+        vx, vy, vz = row[8:11].tolist()
+        assert speed[j] == math.sqrt(vx * vx + vy * vy + vz * vz)
+        np.testing.assert_array_equal(radius_sum[j], radii + rho[j])
+        assert ids[j] == 3 * j + 1
+    assert moving == bool(np.any(speed > 0.0))
+
+
+@EXAMPLES
+@given(
+    st.integers(0, 2**32 - 1), st.integers(1, 9), st.integers(1, 5),
+    st.sampled_from([0.0, 0.004, 0.1]),
+)  # fmt: skip
+def test_obstacle_pairs_are_segment_pairs_moved_on(
+    seed: int, links: int, count: int, lead: float
+) -> None:
+    # The fused call is the lead, segment_pairs and the clearance, to the bit.
+    rng = np.random.default_rng(seed)
+    p0, d_l, q0, d2 = _segment_case(rng, links, count, 0)
+    l2 = np.einsum("ij,ij->i", d_l, d_l)
+    inv_l2 = 1.0 / l2
+    velocity = rng.normal(size=(count, 3))
+    radius_sum = rng.uniform(0.02, 0.2, (count, links))
+    q_now = np.full((count, 3), np.nan)
+    x, t, d_o, d = (np.full((count, links), np.nan) for _ in range(4))
+    kernels.obstacle_pairs(
+        p0, d_l, l2, inv_l2, q0, d2, velocity, lead, radius_sum, q_now, x, t, d_o, d
+    )
+    moved = q0 + lead * velocity
+    x_ref, t_ref, d_o_ref = (np.full((count, links), np.nan) for _ in range(3))
+    kernels.segment_pairs(p0, d_l, l2, inv_l2, moved, d2, x_ref, t_ref, d_o_ref)
+    for got, want in ((q_now, moved), (x, x_ref), (t, t_ref), (d_o, d_o_ref)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(d, d_o_ref - radius_sum)
 
 
 @EXAMPLES

@@ -11,7 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from controller.model import BASE_FRAME, TOOL_FRAME, RobotModel
+from controller import model as model_module
+from controller.model import BASE_FRAME, TOOL_FRAME, RobotModel, placement_view
 from protocol.world.robots import UR5E
 from robot_emulator import kinematics as emulator
 from tests.unit.controller.controller_cases import HOME, Array
@@ -75,6 +76,40 @@ def test_capsule_segments_match_emulator(q: Array) -> None:
         # The derived products used by the vectorised distances.
         assert segments.p0_sq[k] == pytest.approx(float(p0 @ p0), abs=TOL)
         assert segments.p0_dot_dl[k] == pytest.approx(float(p0 @ (p1 - p0)), abs=TOL)
+
+
+@settings(max_examples=50, deadline=None)
+@given(joint_angles)
+def test_the_placement_view_is_every_frame_in_place(q: Array) -> None:
+    # One array over pinocchio's own memory: after an update it holds every
+    # frame's placement, rotation column by column, then translation.
+    model = RobotModel.from_description(UR5E)
+    view = placement_view(model.data)
+    assert view is not None
+    assert view.shape == (model.model.nframes, 12)
+    model.update(q)
+    for f in range(model.model.nframes):
+        placement = model.data.oMf[f]
+        np.testing.assert_array_equal(view[f, :9], placement.rotation.T.ravel())
+        np.testing.assert_array_equal(view[f, 9:], placement.translation)
+
+
+def test_the_segments_without_the_view_are_the_same(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A pinocchio that lays its placements out otherwise: the per-frame path,
+    # the same segments to rounding (a product summed in another order).
+    monkeypatch.setattr(model_module, "placement_view", lambda data: None)
+    fallback = RobotModel.from_description(UR5E)
+    assert fallback._placements is None
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q = rng.uniform(-2 * math.pi, 2 * math.pi, 6)
+        MODEL.update(q)
+        fallback.update(q)
+        got, want = MODEL.capsule_segments(), fallback.capsule_segments()
+        np.testing.assert_allclose(got.ends, want.ends, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(got.d_l, want.d_l, rtol=0, atol=1e-15)
 
 
 @settings(max_examples=100, deadline=None)

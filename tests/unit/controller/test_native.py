@@ -175,6 +175,10 @@ def test_both_backends_measure_the_same_scene_and_solve_the_same_gram(
     inv_l2 = 1.0 / l2
     a = rng.normal(size=(min(links, 6), 6))
     b = rng.normal(size=a.shape[0])
+    placements = rng.normal(size=(5, 12))
+    raw = np.column_stack(
+        [np.arange(axes + 2) % 3, q0, rng.normal(size=(axes + 2, 11))]
+    )
     outs = []
     for backend in (native, JIT):
         x, t, d_o = (np.full((axes + 2, links), np.nan) for _ in range(3))
@@ -188,6 +192,23 @@ def test_both_backends_measure_the_same_scene_and_solve_the_same_gram(
         count = backend.box_pairs(
             p0, d_l, q0[0], rotation, np.array([0.05, 0.1, 0.2]), *box, inside
         )
-        outs.append((x, t, d_o, solved, y, count, inside, *box))
+        frame = np.array([-1, 0, 3, 4] * links, dtype=np.intp)[: 2 * links]
+        ends, axes_out = np.full((2 * links, 3), np.nan), np.full((links, 3), np.nan)
+        backend.capsule_ends(
+            placements, frame, d2[:1].repeat(2 * links, 0), ends, axes_out
+        )
+        table: list[np.ndarray] = [np.full((axes + 2, 3), np.nan) for _ in range(3)]
+        table += [np.full(axes + 2, np.nan) for _ in range(2)]
+        table += [np.full((axes + 2, links), np.nan), np.zeros(axes + 2, dtype=np.intp)]
+        moving = backend.obstacle_table(raw, l2, *table)
+        pairs: list[np.ndarray] = [np.full((axes + 2, 3), np.nan)]
+        pairs += [np.full((axes + 2, links), np.nan) for _ in range(4)]
+        backend.obstacle_pairs(
+            p0, d_l, l2, inv_l2, q0, d2, q0[::-1].copy(), 0.01, table[5], *pairs
+        )
+        outs.append((
+            x, t, d_o, solved, y, count, inside, *box, ends, axes_out, moving,
+            *table, *pairs,
+        ))  # fmt: skip
     for got, want in zip(*outs, strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
