@@ -74,6 +74,7 @@ __all__ = [
     "obstacle_pairs",
     "obstacle_rows",
     "obstacle_table",
+    "progress_ratio",
     "segment_pairs",
     "self_pairs",
 ]
@@ -331,6 +332,50 @@ def obstacle_pairs(  # noqa: PLR0917 (compiled calls are positional)
     for j in range(d.shape[0]):
         for k in range(d.shape[1]):
             d[j, k] = d_o[j, k] - radius_sum[j, k]
+
+
+@numba.njit(
+    "float64(float64[:, :], float64[:], float64[:], float64[:], float64[:], "
+    "float64, float64)",
+    cache=True,
+    nogil=True,
+)
+def progress_ratio(  # noqa: PLR0917 (compiled calls are positional)
+    jac: np.ndarray,
+    qd: np.ndarray,
+    v_d: np.ndarray,
+    p_d: np.ndarray,
+    p: np.ndarray,
+    gain: float,
+    no_task_speed: float,
+) -> float:  # pragma: no cover - compiled
+    """``controller.policy.BlockedMonitor.progress``: how much of the task ``qd`` does.
+
+    ``v_task = v_d + gain (p_d - p)`` [m/s]; the ratio is ``(J_p qd) .
+    v_task / |v_task|^2``, and 1 when ``|v_task| < no_task_speed``.
+
+    Args:
+        jac: The TCP Jacobian ``[J_p; J_r]``, base frame, (6, n).
+        qd: The command [rad/s], (n,).
+        v_d: The reference's linear velocity [m/s], (3,).
+        p_d: The reference position [m], (3,).
+        p: The TCP position [m], (3,).
+        gain: The position error's gain [1/s].
+        no_task_speed: Below this task speed [m/s] every command is progress.
+    """
+    vx = v_d[0] + gain * (p_d[0] - p[0])
+    vy = v_d[1] + gain * (p_d[1] - p[1])
+    vz = v_d[2] + gain * (p_d[2] - p[2])
+    norm2 = vx * vx + vy * vy + vz * vz
+    if norm2 < no_task_speed * no_task_speed:
+        return 1.0
+    ux = uy = uz = 0.0
+    for c in range(qd.shape[0]):
+        ux += jac[0, c] * qd[c]
+        uy += jac[1, c] * qd[c]
+        uz += jac[2, c] * qd[c]
+    ratio: float = (ux * vx + uy * vy + uz * vz) / norm2
+    return ratio
 
 
 @numba.njit(cache=True, nogil=True)

@@ -56,6 +56,7 @@ __all__ = [
     "obstacle_pairs",
     "obstacle_rows",
     "obstacle_table",
+    "progress_ratio",
     "segment_pairs",
     "self_pairs",
     "source_digest",
@@ -80,6 +81,7 @@ EXPORTS: Final = (
     "capsule_ends",
     "obstacle_table",
     "obstacle_pairs",
+    "progress_ratio",
 )
 """The kernels Python calls (the rest are inlined into them)."""
 _SOURCES: Final = ("kernels.py", "kernel_codes.py")
@@ -136,6 +138,7 @@ class Kernels:
     capsule_ends: Callable[..., None]
     obstacle_table: Callable[..., bool]
     obstacle_pairs: Callable[..., None]
+    progress_ratio: Callable[..., float]
 
 
 def _kernels(module: ModuleType, backend: Backend, reason: str) -> Kernels:
@@ -208,3 +211,4 @@ layer_cycle: Final = _LOADED.layer_cycle
 capsule_ends: Final = _LOADED.capsule_ends
 obstacle_table: Final = _LOADED.obstacle_table
 obstacle_pairs: Final = _LOADED.obstacle_pairs
+progress_ratio: Final = _LOADED.progress_ratio

@@ -59,6 +59,7 @@ from typing import Final, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from controller import native
 from controller.arrays import Matrix, Vector
 from controller.command_guard import CommandGuard, GuardVerdict
 from controller.loop import ControlStep
@@ -278,11 +279,13 @@ class BlockedMonitor:
             reference: The task reference this cycle.
             p_tcp: The TCP position, base frame [m], (3,).
         """
-        v_task = reference.v_d + PROGRESS_GAIN * (reference.p_d - p_tcp)
-        norm2 = float(v_task @ v_task)
-        if norm2 < NO_TASK_SPEED**2:
-            return 1.0
-        return float((tcp_jacobian[:3] @ qd) @ v_task) / norm2
+        # One compiled pass (kernels.progress_ratio): numpy's calls on these
+        # 3- and 6-vectors cost more than the arithmetic, 2-3 times a cycle.
+        ratio = native.progress_ratio(
+            tcp_jacobian, qd, reference.v_d, reference.p_d, p_tcp,
+            PROGRESS_GAIN, NO_TASK_SPEED,
+        )  # fmt: skip
+        return float(ratio)
 
     def update(
         self, dt: float, error_m: float, stuck: bool, ratio: float
@@ -456,19 +459,24 @@ class ChatterMeter:
     def __init__(self, dof: int, speed: float, distance: float) -> None:
         self.speed = speed
         self.distance = distance
-        self._sign = np.zeros(dof)
+        self._sign = [0.0] * dof
+        """Per joint the sign of its last fast command (0: none yet)."""
         self.reversals = 0
         self.near_s = 0.0
 
     def update(self, dt: float, qd: Vector, d_min: float) -> None:
         """Account one command [rad/s] at clearance ``d_min`` [m]."""
-        fast = np.abs(qd) > self.speed
-        sign = np.where(fast, np.sign(qd), 0.0)
-        if d_min < self.distance:
+        near = d_min < self.distance
+        if near:
             self.near_s += dt
-            flipped = fast & (self._sign != 0.0) & (sign != self._sign)
-            self.reversals += int(np.count_nonzero(flipped))
-        self._sign = np.where(fast, sign, self._sign)
+        speed, signs = self.speed, self._sign
+        # Scalar arithmetic on the n floats: a numpy call per step costs more.
+        for j, v in enumerate(qd.tolist()):
+            if abs(v) > speed:  # fast (a NaN never is)
+                sign = 1.0 if v > 0.0 else -1.0
+                if near and signs[j] != 0.0 and sign != signs[j]:
+                    self.reversals += 1
+                signs[j] = sign
 
     @property
     def per_second(self) -> float:
@@ -602,7 +610,8 @@ class CyclePolicy:
         scene = self.step.last_scene
         if scene is None or not len(scene):
             return 0.0
-        j = int(scene.obstacle_index[scene.argmin()])
+        # Pairs are obstacle-major: pair i is obstacle i // m.
+        j = scene.argmin() // (len(scene) // scene.obstacle_ids.shape[0])
         return float(scene.obstacle_speed[j])
 
     def prepare(self) -> None:

@@ -156,6 +156,12 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
+    from controller import native  # noqa: PLC0415 (not in the child)
+
+    if native.BACKEND != "native":
+        # numba's JIT dispatch costs another number of instructions a call
+        # than the ahead-of-time build the controller runs.
+        print(f"counting numba's JIT kernels: {native.REASON}", file=sys.stderr)
     rows = []
     for strategy in ns.strategies.split(","):
         # Once without valgrind first: what the first import of a fresh tree
@@ -181,7 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     path = ns.out / "instructions.json"
     path.write_text(
         json.dumps(
-            {"rows": rows, "python": sys.version, "commit": code_revision()},
+            {
+                "rows": rows,
+                "python": sys.version,
+                "commit": code_revision(),
+                "kernels": native.BACKEND,
+            },
             indent=2,
         )
         + "\n",

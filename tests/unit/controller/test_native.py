@@ -206,9 +206,13 @@ def test_both_backends_measure_the_same_scene_and_solve_the_same_gram(
         backend.obstacle_pairs(
             p0, d_l, l2, inv_l2, q0, d2, q0[::-1].copy(), 0.01, table[5], *pairs
         )
+        ratio = backend.progress_ratio(
+            placements[:, :6].T.copy(), l2[:1].repeat(5), q0[0], q0[1], q0[-1],
+            2.0, 0.005,
+        )  # fmt: skip
         outs.append((
             x, t, d_o, solved, y, count, inside, *box, ends, axes_out, moving,
-            *table, *pairs,
+            *table, *pairs, ratio,
         ))  # fmt: skip
     for got, want in zip(*outs, strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))

@@ -13,12 +13,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from controller.command_guard import CommandGuard
 from controller.geometry import compute_scene
 from controller.loop import ControlStep
 from controller.model import RobotModel
 from controller.policy import (
+    NO_TASK_SPEED,
+    PROGRESS_GAIN,
     BlockedMonitor,
     ChatterMeter,
     CommandKind,
@@ -169,7 +173,44 @@ def test_progress_is_the_share_of_the_velocity_the_task_asks_for() -> None:
     assert BlockedMonitor.progress(jac, np.zeros(6), held, here) == 1.0
 
 
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from([0.0, 1e-3, 1.0]))
+def test_progress_is_its_array_form(seed: int, scale: float) -> None:
+    # The compiled ratio against (J_p qd) . v_task / |v_task|^2 in numpy, for
+    # tasks from standing (ratio 1) to fast, to rounding.
+    rng = np.random.default_rng(seed)
+    jac, qd = rng.normal(size=(6, 6)), rng.normal(size=6)
+    here, goal = rng.normal(size=3), rng.normal(size=3) * scale * 0.01
+    reference = task_reference(here + goal, rng.normal(size=3) * scale, np.eye(3))
+    v_task = reference.v_d + PROGRESS_GAIN * (reference.p_d - here)
+    norm2 = float(v_task @ v_task)
+    want = 1.0 if norm2 < NO_TASK_SPEED**2 else float(jac[:3] @ qd @ v_task) / norm2
+    got = BlockedMonitor.progress(jac, qd, reference, here)
+    assert got == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
 # ------------------------------------------------------------------ chatter
+@settings(max_examples=100, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_chatter_counts_as_its_array_form(seed: int) -> None:
+    # The scalar loop against the array rules it replaced: fast = |qd| >
+    # speed, a reversal a fast sign against the last fast one while near.
+    rng = np.random.default_rng(seed)
+    meter = ChatterMeter(6, speed=0.05, distance=0.15)
+    last, reversals = np.zeros(6), 0
+    for _ in range(60):
+        qd = rng.normal(size=6) * 0.1
+        qd[rng.random(6) < 0.1] = np.nan
+        d_min = float(rng.choice([0.1, 0.5, np.nan]))
+        meter.update(0.002, qd, d_min)
+        fast = np.abs(qd) > 0.05
+        sign = np.where(fast, np.sign(qd), 0.0)
+        if d_min < 0.15:
+            reversals += int(np.count_nonzero(fast & (last != 0.0) & (sign != last)))
+        last = np.where(fast, sign, last)
+        assert meter.reversals == reversals
+
+
 def test_chatter_counts_fast_reversals_near_obstacles_only() -> None:
     meter = ChatterMeter(2, speed=0.05, distance=0.15)
     for qd in ([0.2, 0.0], [0.01, 0.0], [-0.2, 0.0], [0.2, 0.0]):
