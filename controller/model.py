@@ -365,6 +365,12 @@ class RobotModel:
         # The compiled path: each endpoint's frame (its row of data.oMf, -1
         # for the base) and its coordinates there, [p0; p1].
         self._placements = placement_view(self.data)
+        # The tool's position and rotation, live in the same memory: the
+        # TCP pose without a pinocchio object read per cycle.
+        tool_row = None if self._placements is None else self._placements[self._tool_id]
+        self._tool_view = (
+            None if tool_row is None else (tool_row[9:], tool_row[:9].reshape(3, 3).T)
+        )
         self._end_frame = np.array(
             [-1 if c.link == 0 else self._dh_ids[c.link - 1] for c in capsules] * 2,
             dtype=np.intp,
@@ -556,9 +562,15 @@ class RobotModel:
         model, data = self.model, self.data
         pin.computeJointJacobians(model, data, angles)
         pin.updateFramePlacements(model, data)
-        tool = data.oMf[self._tool_id]
-        self._p_tcp = tool.translation.copy()
-        self._r_tcp = tool.rotation.copy()
+        if self._tool_view is None:
+            tool = data.oMf[self._tool_id]
+            self._p_tcp = tool.translation.copy()
+            self._r_tcp = tool.rotation.copy()
+        else:
+            # Reading data.oMf costs more than the kinematics (two pinocchio
+            # objects and two copies, ~5 us): from the first update on, the
+            # pose is the live view, copied out by tcp_position/tcp_rotation.
+            self._p_tcp, self._r_tcp = self._tool_view
         self._q = angles
         self.generation += 1
 

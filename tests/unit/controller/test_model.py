@@ -110,6 +110,24 @@ def test_the_segments_without_the_view_are_the_same(
         got, want = MODEL.capsule_segments(), fallback.capsule_segments()
         np.testing.assert_allclose(got.ends, want.ends, rtol=0, atol=1e-15)
         np.testing.assert_allclose(got.d_l, want.d_l, rtol=0, atol=1e-15)
+        # The TCP pose read through the view is the pose read from pinocchio.
+        np.testing.assert_array_equal(MODEL.tcp_position(), fallback.tcp_position())
+        np.testing.assert_array_equal(MODEL.tcp_rotation(), fallback.tcp_rotation())
+
+
+def test_the_tcp_pose_is_a_copy_and_unknown_before_the_first_update() -> None:
+    model = RobotModel.from_description(UR5E)
+    assert np.isnan(model.tcp_position()).all()
+    assert np.isnan(model.tcp_rotation()).all()
+    model.update(HOME)
+    p, rotation = model.tcp_position(), model.tcp_rotation()
+    p[:] = 0.0
+    rotation[:] = 0.0
+    np.testing.assert_array_equal(model.tcp_position(), model.tcp_transform()[:3, 3])
+    np.testing.assert_array_equal(model.tcp_rotation(), model.tcp_transform()[:3, :3])
+    held = model.tcp_position()
+    model.update(HOME + 0.3)
+    assert not np.array_equal(held, model.tcp_position())  # a snapshot, not a view
 
 
 @settings(max_examples=100, deadline=None)
