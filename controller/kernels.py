@@ -75,6 +75,7 @@ __all__ = [
     "obstacle_rows",
     "obstacle_table",
     "progress_ratio",
+    "rate_basis",
     "segment_pairs",
     "self_pairs",
 ]
@@ -376,6 +377,24 @@ def progress_ratio(  # noqa: PLR0917 (compiled calls are positional)
         uz += jac[2, c] * qd[c]
     ratio: float = (ux * vx + uy * vy + uz * vz) / norm2
     return ratio
+
+
+@numba.njit("void(float64[:, :], float64[:, :])", cache=True, nogil=True)
+def rate_basis(jac: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    """:meth:`controller.model.RobotModel.point_rate_basis`: ``B = M J`` (12, n).
+
+    ``M`` (``controller.model._point_rate_map``) copies the linear rows of
+    pinocchio's world-frame joint Jacobian ``jac`` (6, n) and spreads the
+    angular rows ``w`` so that row ``3 + 3 a + b`` is ``sum_c eps_acb w_c``:
+    each entry of ``B`` is an entry of ``jac``, its negative, or zero, so the
+    loop gives the product's numbers without a product.
+    """
+    for c in range(jac.shape[1]):
+        wx, wy, wz = jac[3, c], jac[4, c], jac[5, c]
+        out[0, c], out[1, c], out[2, c] = jac[0, c], jac[1, c], jac[2, c]
+        out[3, c], out[4, c], out[5, c] = 0.0, -wz, wy
+        out[6, c], out[7, c], out[8, c] = wz, 0.0, -wx
+        out[9, c], out[10, c], out[11, c] = -wy, wx, 0.0
 
 
 @numba.njit(cache=True, nogil=True)

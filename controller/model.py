@@ -684,7 +684,9 @@ class RobotModel:
         modify.
         """
         if self._rate_basis_generation != self.generation:
-            np.matmul(_POINT_RATE_MAP, self.data.J, out=self._rate_basis)
+            # The product's entries are J's, negated or zero: one compiled
+            # pass copies them (kernels.rate_basis).
+            native.rate_basis(self.data.J, self._rate_basis)
             self._rate_basis_generation = self.generation
         return self._rate_basis
 

@@ -57,6 +57,7 @@ __all__ = [
     "obstacle_rows",
     "obstacle_table",
     "progress_ratio",
+    "rate_basis",
     "segment_pairs",
     "self_pairs",
     "source_digest",
@@ -82,6 +83,7 @@ EXPORTS: Final = (
     "obstacle_table",
     "obstacle_pairs",
     "progress_ratio",
+    "rate_basis",
 )
 """The kernels Python calls (the rest are inlined into them)."""
 _SOURCES: Final = ("kernels.py", "kernel_codes.py")
@@ -139,6 +141,7 @@ class Kernels:
     obstacle_table: Callable[..., bool]
     obstacle_pairs: Callable[..., None]
     progress_ratio: Callable[..., float]
+    rate_basis: Callable[..., None]
 
 
 def _kernels(module: ModuleType, backend: Backend, reason: str) -> Kernels:
@@ -212,3 +215,4 @@ capsule_ends: Final = _LOADED.capsule_ends
 obstacle_table: Final = _LOADED.obstacle_table
 obstacle_pairs: Final = _LOADED.obstacle_pairs
 progress_ratio: Final = _LOADED.progress_ratio
+rate_basis: Final = _LOADED.rate_basis

@@ -115,6 +115,15 @@ def test_the_segments_without_the_view_are_the_same(
         np.testing.assert_array_equal(MODEL.tcp_rotation(), fallback.tcp_rotation())
 
 
+@settings(max_examples=50, deadline=None)
+@given(joint_angles)
+def test_the_point_rate_basis_is_the_product_it_stands_for(q: Array) -> None:
+    # B = M J, built entry by entry (each an entry of J, negated, or zero).
+    MODEL.update(q)
+    want = model_module._POINT_RATE_MAP @ MODEL.data.J
+    np.testing.assert_array_equal(MODEL.point_rate_basis(), want)
+
+
 def test_the_tcp_pose_is_a_copy_and_unknown_before_the_first_update() -> None:
     model = RobotModel.from_description(UR5E)
     assert np.isnan(model.tcp_position()).all()

@@ -210,9 +210,11 @@ def test_both_backends_measure_the_same_scene_and_solve_the_same_gram(
             placements[:, :6].T.copy(), l2[:1].repeat(5), q0[0], q0[1], q0[-1],
             2.0, 0.005,
         )  # fmt: skip
+        basis = np.full((12, 5), np.nan)
+        backend.rate_basis(placements[:, :6].T.copy(), basis)
         outs.append((
             x, t, d_o, solved, y, count, inside, *box, ends, axes_out, moving,
-            *table, *pairs, ratio,
+            *table, *pairs, ratio, basis,
         ))  # fmt: skip
     for got, want in zip(*outs, strict=True):
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
