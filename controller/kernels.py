@@ -1,4 +1,4 @@
-r"""Compiled inner loops of the safety layer (numba, ahead of the first cycle).
+r"""Compiled inner loops of the control cycle (numba, ahead of the first cycle).
 
 Why compiled: the layer's work per cycle is a few hundred floating-point
 operations on arrays of 1-30 rows, and in numpy every operation is a call of
@@ -18,6 +18,14 @@ inner loops are compiled"). What is here:
 * :func:`box_qp`: the QP itself, Goldfarb and Idnani's dual active-set method
   (quadprog's), held to quadprog's answers by the tests; quadprog stays the
   fallback when it reports a numerical breakdown.
+* the rest of the cycle's small arithmetic, where numpy's calls cost more than
+  the numbers: the distance scene (:func:`capsule_ends`,
+  :func:`obstacle_table`, :func:`obstacle_pairs` around :func:`segment_pairs`,
+  :func:`box_pairs`), ``clik_repulsive``'s step (:func:`clik_step`,
+  :func:`gram_solve`), the point rate basis (:func:`rate_basis`), the command
+  guard (:func:`guard_clamp`) and the blocked monitor's progress ratio
+  (:func:`progress_ratio`); each is held by the unit tests to the numpy form
+  it replaced.
 
 Compilation: ``cache=True`` keeps the machine code beside this file
 (``__pycache__``), so only the first import after an install or an edit
